@@ -1,0 +1,96 @@
+"""Inter-demo selectors: plain callables from a sequence of episodes to the kept episodes.
+
+A selector is any ``Callable[[Sequence[Episode]], list[Episode]]``; the ones here cover
+the paper's Method ("Inter-demo selection") and its size-matched random control (Table III).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Callable, Hashable, Sequence
+
+import numpy as np
+
+from sime.episodes import Episode
+
+Selector = Callable[[Sequence[Episode]], list[Episode]]
+
+
+def successes() -> Selector:
+    """Keep the successful episodes."""
+
+    def select(episodes: Sequence[Episode]) -> list[Episode]:
+        return [ep for ep in episodes if ep.success]
+
+    return select
+
+
+def state_success_rates(episodes: Sequence[Episode], group_by: Callable[[Episode], Hashable] | None = None) -> dict:
+    """Success rate per initial state: successful attempts / attempts from that state."""
+    key = group_by or _state_key
+    counts: dict[Hashable, list[int]] = defaultdict(lambda: [0, 0])
+    for ep in episodes:
+        entry = counts[key(ep)]
+        entry[0] += ep.success
+        entry[1] += 1
+    return {k: wins / total for k, (wins, total) in counts.items()}
+
+
+def inter_demo(threshold: float = 0.5, group_by: Callable[[Episode], Hashable] | None = None) -> Selector:
+    """Keep the successful attempts of initial states whose success rate is strictly below θ.
+
+    "Accidental success in challenging scenarios" (paper, Method, "Inter-demo selection").
+    Episodes are grouped by ``initial_state_id`` unless ``group_by`` says otherwise (for
+    instance by (round, arm, initial_state_id) when several collections are mixed).
+    """
+    if not 0.0 <= threshold <= 1.0 or threshold != threshold:
+        raise ValueError(f"threshold must be in [0, 1], got {threshold!r}")
+    key = group_by or _state_key
+
+    def select(episodes: Sequence[Episode]) -> list[Episode]:
+        rates = state_success_rates(episodes, key)
+        return [ep for ep in episodes if ep.success and rates[key(ep)] < threshold]
+
+    return select
+
+
+def random_subset(n: int, seed: int = 0) -> Selector:
+    """Keep ``n`` episodes drawn uniformly without replacement, in their original order.
+
+    The paper's size-matched random control: ``compose(successes(), random_subset(n, seed))``
+    with ``n`` the size of another selection.
+    """
+    if not isinstance(n, (int, np.integer)) or n < 0:
+        raise ValueError(f"n must be a non-negative int, got {n!r}")
+
+    def select(episodes: Sequence[Episode]) -> list[Episode]:
+        if n > len(episodes):
+            raise ValueError(f"random_subset cannot keep {n} of {len(episodes)} episodes")
+        chosen = np.sort(np.random.default_rng(seed).choice(len(episodes), size=n, replace=False))
+        return [episodes[i] for i in chosen]
+
+    return select
+
+
+def compose(*selectors: Selector) -> Selector:
+    """Apply selectors one after another: ``compose(a, b)(eps) == b(a(eps))``."""
+    if not selectors:
+        raise ValueError("compose needs at least one selector")
+
+    def select(episodes: Sequence[Episode]) -> list[Episode]:
+        kept = list(episodes)
+        for selector in selectors:
+            kept = list(selector(kept))
+        return kept
+
+    return select
+
+
+def keep_mask(episodes: Sequence[Episode], selector: Selector) -> np.ndarray:
+    """Boolean mask over ``episodes`` of those the selector keeps (by identity)."""
+    kept = {id(ep) for ep in selector(episodes)}
+    return np.array([id(ep) in kept for ep in episodes], dtype=bool)
+
+
+def _state_key(ep: Episode) -> Hashable:
+    return ep.initial_state_id

@@ -1,0 +1,58 @@
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from sime import Episode
+from sime.selection import compose, inter_demo, keep_mask, random_subset, state_success_rates, successes
+from strategies import episodes
+
+batches = st.lists(episodes(max_len=2), max_size=30)
+
+
+@given(batches, st.floats(0, 1))
+def test_inter_demo_keeps_exactly_successes_of_hard_states(eps, theta):
+    kept = inter_demo(theta)(eps)
+    rates = state_success_rates(eps)
+    ids = {id(e) for e in kept}
+    assert all(e.success for e in kept)
+    assert all(rates[e.initial_state_id] < theta for e in kept)
+    expected = [e for e in eps if e.success and rates[e.initial_state_id] < theta]
+    assert [id(e) for e in expected] == [id(e) for e in kept]
+    assert len(ids) == len(kept)
+
+
+@given(batches, st.integers(0, 30), st.integers(0, 100))
+def test_random_subset_is_a_deterministic_subset(eps, n, seed):
+    if n > len(eps):
+        with pytest.raises(ValueError, match=f"cannot keep {n}"):
+            random_subset(n, seed)(eps)
+        return
+    a, b = random_subset(n, seed)(eps), random_subset(n, seed)(eps)
+    assert len(a) == n
+    assert [id(e) for e in a] == [id(e) for e in b]
+    positions = [next(i for i, e in enumerate(eps) if e is x) for x in a]
+    assert positions == sorted(set(positions))
+
+
+@given(batches)
+def test_compose_applies_in_order(eps):
+    hard = inter_demo(0.5)
+    n = len(hard(eps))
+    matched = compose(successes(), random_subset(n, seed=1))(eps)
+    assert len(matched) == n and all(e.success for e in matched)
+    assert compose(successes(), hard)(eps) == hard(successes()(eps))
+
+
+def test_inter_demo_on_a_known_collection():
+    def ep(state, success):
+        return Episode({"obs": np.zeros((1, 1))}, np.zeros((1, 1)), success=success, initial_state_id=state)
+
+    eps = [ep(0, True)] * 5 + [ep(1, True), ep(1, False), ep(1, False), ep(1, False), ep(1, False)]
+    eps += [ep(2, False)] * 5 + [ep(3, True)] * 3 + [ep(3, False)] * 2
+    kept = inter_demo(0.5)(eps)
+    assert [e.initial_state_id for e in kept] == [1]
+    assert keep_mask(eps, inter_demo(0.7)).sum() == 4
+    with pytest.raises(ValueError, match="threshold"):
+        inter_demo(1.5)
+    with pytest.raises(ValueError, match="n must be"):
+        random_subset(-1)
