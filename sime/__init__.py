@@ -4,6 +4,7 @@ The core (schedule, exploration, wrappers, episodes, selection, storage) needs o
 numpy, gymnasium and h5py; simulators live under :mod:`sime.envs`.
 """
 
+from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig
 from sime.episodes import Episode
 from sime.exploration import ExplorationSampler, add_action_noise, scales_by_slice
 from sime.schedule import AnnealingSchedule, constant_schedule, resolve_schedule
@@ -12,6 +13,8 @@ from sime import selection
 
 __all__ = [
     "AnnealingSchedule",
+    "DiffusionPolicy",
+    "DiffusionPolicyConfig",
     "Episode",
     "ExplorationSampler",
     "MultiAttemptWrapper",

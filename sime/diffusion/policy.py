@@ -1,0 +1,213 @@
+"""The reference diffusion policy: normalizer, observation encoder, U-Net denoiser, DDIM sampling."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+import torch
+from torch import nn
+
+from sime.diffusion.scheduler import DDIMSampler
+from sime.diffusion.unet import ConditionalUnet1D
+from sime.exploration import add_action_noise
+
+
+@dataclasses.dataclass
+class DiffusionPolicyConfig:
+    """Sizes of the reference policy. Defaults are measured CPU defaults (benchmarks/policy_speed.py);
+    ``down_dims=(256, 512, 1024)`` is the paper-sized U-Net."""
+
+    obs_dim: int
+    action_dim: int
+    horizon: int = 16
+    n_obs_steps: int = 2
+    n_action_steps: int = 8
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 20
+    clip_sample: bool = True
+    obs_keys: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        self.down_dims = tuple(self.down_dims)
+        self.obs_keys = None if self.obs_keys is None else tuple(self.obs_keys)
+        for name in ("obs_dim", "action_dim", "horizon", "n_obs_steps", "n_action_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
+            raise ValueError(
+                f"n_obs_steps - 1 + n_action_steps = {self.n_obs_steps - 1 + self.n_action_steps} "
+                f"exceeds horizon={self.horizon}"
+            )
+        factor = 2 ** (len(self.down_dims) - 1)
+        if self.horizon % factor:
+            raise ValueError(f"horizon={self.horizon} must be divisible by 2^(len(down_dims)-1) = {factor}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class MinMaxNormalizer(nn.Module):
+    """Per-dimension affine map of the data range onto [−1, 1]; constant dimensions map to 0."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.register_buffer("scale", torch.ones(dim))
+        self.register_buffer("offset", torch.zeros(dim))
+
+    @torch.no_grad()
+    def fit(self, data: torch.Tensor, eps: float = 1e-4) -> "MinMaxNormalizer":
+        data = data.reshape(-1, data.shape[-1]).float()
+        low, high = data.min(0).values, data.max(0).values
+        span = high - low
+        constant = span < eps
+        self.scale.copy_(torch.where(constant, torch.ones_like(span), 2.0 / span.clamp(min=eps)))
+        self.offset.copy_(torch.where(constant, -low, -1.0 - low * self.scale))
+        return self
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.scale + self.offset
+
+    def unnormalize(self, y: torch.Tensor) -> torch.Tensor:
+        return (y - self.offset) / self.scale
+
+
+class LowDimEncoder(nn.Module):
+    """ψ for low-dimensional state: the normalized observation history, flattened.
+
+    An image encoder implements the same interface: ``forward((B, To, ...)) -> (B, output_dim)``.
+    """
+
+    def __init__(self, obs_dim: int, n_obs_steps: int):
+        super().__init__()
+        self.output_dim = obs_dim * n_obs_steps
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs.flatten(1)
+
+
+class DiffusionPolicy(nn.Module):
+    """A diffusion policy over action chunks (paper, Preliminary; Chi et al. 2023).
+
+    The denoiser lives at ``policy.model`` and is called as ``model(sample, timestep,
+    global_cond=z)``, so modal-level exploration is one line::
+
+        policy.model = ExplorationSampler(policy.model, noise_scale=0.01)
+
+    Example:
+        >>> import torch
+        >>> policy = DiffusionPolicy(obs_dim=3, action_dim=2, down_dims=(16, 32), horizon=8, n_action_steps=4)
+        >>> policy.fit_normalizers(torch.randn(100, 3), torch.randn(100, 2))
+        >>> policy.predict_action(torch.zeros(5, 2, 3)).shape
+        torch.Size([5, 4, 2])
+    """
+
+    def __init__(self, config: DiffusionPolicyConfig | None = None, **kwargs: Any):
+        super().__init__()
+        if config is None:
+            config = DiffusionPolicyConfig(**kwargs)
+        elif kwargs:
+            config = dataclasses.replace(config, **kwargs)
+        self.config = config
+        self.obs_normalizer = MinMaxNormalizer(config.obs_dim)
+        self.action_normalizer = MinMaxNormalizer(config.action_dim)
+        self.obs_encoder = LowDimEncoder(config.obs_dim, config.n_obs_steps)
+        self.model: nn.Module = ConditionalUnet1D(
+            config.action_dim,
+            self.obs_encoder.output_dim,
+            config.down_dims,
+            config.kernel_size,
+            config.n_groups,
+            config.step_embed_dim,
+        )
+        self.scheduler = DDIMSampler(config.num_train_timesteps, config.num_inference_steps, config.clip_sample)
+
+    def fit_normalizers(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
+        self.obs_normalizer.fit(torch.as_tensor(observations))
+        self.action_normalizer.fit(torch.as_tensor(actions))
+
+    def check_obs(self, obs: torch.Tensor) -> None:
+        expected = (self.config.n_obs_steps, self.config.obs_dim)
+        if obs.ndim != 3 or tuple(obs.shape[1:]) != expected:
+            names = ("n_obs_steps", "obs_dim")
+            wrong = [f"{n}: expected {e}, got {g}" for n, e, g in zip(names, expected, obs.shape[1:]) if e != g]
+            detail = "; ".join(wrong) if obs.ndim == 3 else f"got {obs.ndim} dimensions"
+            raise ValueError(
+                f"obs must have shape (batch, n_obs_steps={expected[0]}, obs_dim={expected[1]}), got "
+                f"{tuple(obs.shape)} ({detail})"
+            )
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """z = ψ(o): conditioning features from a (B, To, obs_dim) history in env units."""
+        self.check_obs(obs)
+        return self.obs_encoder(self.obs_normalizer.normalize(obs))
+
+    @torch.inference_mode()
+    def sample_chunk(
+        self, obs: torch.Tensor, generator: torch.Generator | None = None, eta: float = 0.0
+    ) -> torch.Tensor:
+        """The full denoised chunk (B, horizon, action_dim) in normalized units."""
+        cond = self.encode(obs.to(self.obs_normalizer.scale.dtype))
+        shape = (obs.shape[0], self.config.horizon, self.config.action_dim)
+        x = torch.randn(shape, generator=generator, dtype=cond.dtype, device=cond.device)  # a^K ~ N(0, I)
+        for index, k in enumerate(self.scheduler.timesteps.tolist()):
+            eps = self.model(x, k, global_cond=cond)  # ε_θ(a^k, z, k) (paper, Eq. for ε_t^k)
+            x = self.scheduler.step(index, eps, x, eta=eta, generator=generator)
+        return x
+
+    def predict_action(
+        self,
+        obs: torch.Tensor,
+        generator: torch.Generator | None = None,
+        eta: float = 0.0,
+        action_noise_std: float = 0.0,
+    ) -> torch.Tensor:
+        """Actions to execute, (B, n_action_steps, action_dim) in env units, from (B, To, obs_dim).
+
+        ``eta`` > 0 is DDIM's stochastic sampling ("Diffusion Randomness" at 1);
+        ``action_noise_std`` > 0 adds the "Action-level Noise" baseline in env units.
+        """
+        chunk = self.action_normalizer.unnormalize(self.sample_chunk(torch.as_tensor(obs), generator, eta))
+        start = self.config.n_obs_steps - 1
+        actions = chunk[:, start : start + self.config.n_action_steps]
+        if action_noise_std > 0:
+            actions = add_action_noise(actions, action_noise_std, generator)
+        return actions
+
+    def compute_loss(
+        self,
+        obs: torch.Tensor,
+        actions: torch.Tensor,
+        weights: torch.Tensor | None = None,
+        action_mask: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """ε-MSE on normalized data, weighted per window (paper, Eq. 3 and the intra-demo weighted Eq.)."""
+        cond = self.encode(obs)
+        x0 = self.action_normalizer.normalize(actions)
+        noise = torch.randn(x0.shape, generator=generator, dtype=x0.dtype)
+        k = torch.randint(0, self.config.num_train_timesteps, (x0.shape[0],), generator=generator)
+        pred = self.model(self.scheduler.add_noise(x0, noise, k), k, global_cond=cond)
+        err = (pred - noise).pow(2).mean(-1)  # (B, H)
+        if action_mask is not None:
+            err = (err * action_mask).sum(-1) / action_mask.sum(-1).clamp(min=1)
+        else:
+            err = err.mean(-1)
+        return (err * weights).mean() if weights is not None else err.mean()
+
+
+def describe_mismatch(saved: dict[str, Any], wanted: DiffusionPolicyConfig, fields: Sequence[str] | None = None) -> list[str]:
+    """The config fields where a checkpoint and a config disagree, as 'name: checkpoint X, config Y'."""
+    wanted_dict = wanted.to_dict()
+    names = fields or wanted_dict.keys()
+    out = []
+    for name in names:
+        a, b = saved.get(name), wanted_dict[name]
+        if (tuple(a) if isinstance(a, list) else a) != b:
+            out.append(f"{name}: checkpoint {a!r}, config {b!r}")
+    return out

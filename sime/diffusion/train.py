@@ -1,0 +1,169 @@
+"""Train a DiffusionPolicy for a fixed number of iterations, with EMA, checkpoints and resume."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+from sime.diffusion.dataset import WindowDataset
+from sime.diffusion.policy import DiffusionPolicy, DiffusionPolicyConfig, describe_mismatch
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """Optimization settings. The paper fixes the iteration count so that arms get equal compute."""
+
+    iterations: int = 2000
+    batch_size: int = 64
+    lr: float = 3e-4
+    weight_decay: float = 1e-6
+    warmup: int = 100
+    grad_clip: float = 1.0
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    seed: int = 0
+    checkpoint_every: int = 500
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "batch_size", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if self.lr <= 0 or self.warmup < 0 or self.grad_clip <= 0:
+            raise ValueError(f"lr and grad_clip must be positive, warmup non-negative: got {self}")
+
+
+def ema_decay(step: int, power: float, max_decay: float) -> float:
+    """Warm-up EMA decay 1 − (1 + step)^−power (Chi et al.'s EMAModel), capped."""
+    return min(max_decay, max(0.0, 1.0 - (1.0 + step) ** -power))
+
+
+def cosine_with_warmup(warmup: int, total: int):
+    def factor(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / warmup
+        progress = (step - warmup) / max(1, total - warmup)
+        return 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+    return factor
+
+
+def train(
+    policy: DiffusionPolicy,
+    dataset: WindowDataset,
+    config: TrainConfig | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> DiffusionPolicy:
+    """Train ``policy`` in place and return its EMA copy (the one to evaluate).
+
+    Normalizers are fitted on the dataset unless training resumes from ``checkpoint``,
+    which is written every ``checkpoint_every`` iterations and at the end; an existing
+    checkpoint is resumed from, so a killed run continues where it stopped.
+    """
+    config = config or TrainConfig()
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, cosine_with_warmup(config.warmup, config.iterations))
+    ema = copy.deepcopy(policy).requires_grad_(False)
+    step = 0
+    if checkpoint is not None and Path(checkpoint).exists():
+        step = _resume(Path(checkpoint), policy, ema, optimizer, scheduler, generator)
+    else:
+        policy.fit_normalizers(dataset.all_observations, dataset.all_actions)
+        ema.load_state_dict(policy.state_dict())
+    policy.train()
+    bar = tqdm(total=config.iterations, initial=step, desc="train", disable=not progress, leave=False)
+    while step < config.iterations:
+        indices = torch.randint(0, len(dataset), (config.batch_size,), generator=generator)
+        obs, actions, weights, mask = dataset.batch(indices)
+        loss = policy.compute_loss(obs, actions, weights, mask, generator=generator)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        _update_ema(ema, policy, ema_decay(step, config.ema_power, config.ema_max_decay))
+        step += 1
+        bar.update(1)
+        if step % 50 == 0:
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+        if checkpoint is not None and (step % config.checkpoint_every == 0 or step == config.iterations):
+            save_checkpoint(checkpoint, policy, ema, optimizer, scheduler, generator, step, config)
+    bar.close()
+    return ema.eval()
+
+
+@torch.no_grad()
+def _update_ema(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    ema_params = [p for p in ema.parameters()]
+    params = [p.detach() for p in model.parameters()]
+    torch._foreach_lerp_(ema_params, params, 1.0 - decay)
+
+
+def save_checkpoint(path, policy, ema, optimizer, scheduler, generator, step, train_config) -> None:
+    """Atomically write config, weights, EMA weights (with normalizers), optimizer and RNG state."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "policy_config": policy.config.to_dict(),
+        "train_config": dataclasses.asdict(train_config),
+        "model": policy.state_dict(),
+        "ema": ema.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "lr_scheduler": scheduler.state_dict(),
+        "generator": generator.get_state(),
+        "torch_rng": torch.get_rng_state(),
+        "step": step,
+    }
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+
+
+def _resume(path: Path, policy, ema, optimizer, scheduler, generator) -> int:
+    payload = _load(path)
+    _check_config(payload, policy.config, path)
+    policy.load_state_dict(payload["model"])
+    ema.load_state_dict(payload["ema"])
+    optimizer.load_state_dict(payload["optimizer"])
+    scheduler.load_state_dict(payload["lr_scheduler"])
+    generator.set_state(payload["generator"])
+    torch.set_rng_state(payload["torch_rng"])
+    return int(payload["step"])
+
+
+def load_policy(path: str | os.PathLike, config: DiffusionPolicyConfig | None = None, ema: bool = True) -> DiffusionPolicy:
+    """Load the (EMA) policy of a checkpoint; with ``config``, first check that it matches."""
+    payload = _load(Path(path))
+    saved = DiffusionPolicyConfig(**payload["policy_config"])
+    if config is not None:
+        _check_config(payload, config, Path(path))
+    policy = DiffusionPolicy(saved)
+    policy.load_state_dict(payload["ema" if ema else "model"])
+    return policy.eval()
+
+
+def _load(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # torch raises several types for a truncated or foreign file
+        raise ValueError(f"{path} is not a readable sime checkpoint ({err})") from err
+    if not isinstance(payload, dict) or "policy_config" not in payload:
+        raise ValueError(f"{path} is not a sime checkpoint (no policy_config)")
+    return payload
+
+
+def _check_config(payload: dict[str, Any], config: DiffusionPolicyConfig, path: Path) -> None:
+    mismatch = describe_mismatch(payload["policy_config"], config)
+    if mismatch:
+        raise ValueError(f"checkpoint {path} does not match the config: " + "; ".join(mismatch))

@@ -1,0 +1,125 @@
+"""Chi et al.'s conditional 1-D temporal U-Net (Diffusion Policy, 2023), FiLM-conditioned."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import nn
+
+
+class SinusoidalStepEmbedding(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        if dim % 2:
+            raise ValueError(f"step embedding width must be even, got {dim}")
+        half = dim // 2
+        self.register_buffer("freqs", torch.exp(-math.log(10000) * torch.arange(half) / (half - 1)), persistent=False)
+
+    def forward(self, timesteps: torch.Tensor) -> torch.Tensor:
+        angles = timesteps.float()[:, None] * self.freqs[None, :]
+        return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class Conv1dBlock(nn.Sequential):
+    """Conv1d → GroupNorm → Mish."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, n_groups: int):
+        super().__init__(
+            nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(n_groups, out_channels),
+            nn.Mish(),
+        )
+
+
+class ConditionalResidualBlock1D(nn.Module):
+    """Two conv blocks with FiLM (per-channel scale and bias) from the conditioning in between."""
+
+    def __init__(self, in_channels: int, out_channels: int, cond_dim: int, kernel_size: int, n_groups: int):
+        super().__init__()
+        self.block1 = Conv1dBlock(in_channels, out_channels, kernel_size, n_groups)
+        self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size, n_groups)
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_channels))
+        self.residual = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
+        out = self.block1(x) * scale + bias
+        return self.block2(out) + self.residual(x)
+
+
+class ConditionalUnet1D(nn.Module):
+    """ε_θ(a^k, k, z): predicts the noise of an action chunk given step k and features z.
+
+    Called as ``model(sample, timestep, global_cond=z)`` with ``sample`` of shape
+    (B, horizon, action_dim), ``timestep`` an int or (B,) tensor, ``z`` of shape (B, cond_dim).
+    ``horizon`` must be divisible by 2^(len(down_dims) − 1).
+    """
+
+    def __init__(
+        self,
+        action_dim: int,
+        global_cond_dim: int,
+        down_dims: Sequence[int] = (64, 128, 256),
+        kernel_size: int = 5,
+        n_groups: int = 8,
+        step_embed_dim: int = 128,
+    ):
+        super().__init__()
+        if not down_dims:
+            raise ValueError("down_dims must name at least one level")
+        bad = [d for d in down_dims if d % n_groups]
+        if bad:
+            raise ValueError(f"every down_dims entry must be divisible by n_groups={n_groups}, got {bad}")
+        self.step_encoder = nn.Sequential(
+            SinusoidalStepEmbedding(step_embed_dim),
+            nn.Linear(step_embed_dim, 4 * step_embed_dim),
+            nn.Mish(),
+            nn.Linear(4 * step_embed_dim, step_embed_dim),
+        )
+        cond_dim = step_embed_dim + global_cond_dim
+        dims = [action_dim, *down_dims]
+        levels = list(zip(dims[:-1], dims[1:]))
+
+        def block(i: int, o: int) -> ConditionalResidualBlock1D:
+            return ConditionalResidualBlock1D(i, o, cond_dim, kernel_size, n_groups)
+
+        self.down = nn.ModuleList(
+            nn.ModuleList([block(i, o), block(o, o), nn.Conv1d(o, o, 3, 2, 1) if n < len(levels) - 1 else nn.Identity()])
+            for n, (i, o) in enumerate(levels)
+        )
+        self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
+        self.up = nn.ModuleList(
+            nn.ModuleList([block(2 * o, i), block(i, i), nn.ConvTranspose1d(i, i, 4, 2, 1)])
+            for i, o in reversed(levels[1:])
+        )
+        self.final = nn.Sequential(
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], action_dim, 1)
+        )
+        self.global_cond_dim = global_cond_dim
+        self.downsampling_factor = 2 ** (len(down_dims) - 1)
+
+    def forward(
+        self, sample: torch.Tensor, timestep: int | torch.Tensor, global_cond: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        batch = sample.shape[0]
+        steps = torch.as_tensor(timestep, device=sample.device).reshape(-1).expand(batch)
+        cond = self.step_encoder(steps)
+        if self.global_cond_dim:
+            if global_cond is None or global_cond.shape != (batch, self.global_cond_dim):
+                got = None if global_cond is None else tuple(global_cond.shape)
+                raise ValueError(f"global_cond must have shape ({batch}, {self.global_cond_dim}), got {got}")
+            cond = torch.cat([cond, global_cond], dim=-1)
+        x = sample.transpose(1, 2)
+        skips = []
+        for first, second, downsample in self.down:
+            x = second(first(x, cond), cond)
+            skips.append(x)
+            x = downsample(x)
+        for layer in self.mid:
+            x = layer(x, cond)
+        for first, second, upsample in self.up:
+            x = torch.cat([x, skips.pop()], dim=1)
+            x = upsample(second(first(x, cond), cond))
+        return self.final(x).transpose(1, 2)

@@ -1,0 +1,62 @@
+import numpy as np
+import pytest
+import torch
+
+from sime import DiffusionPolicy, ExplorationSampler
+from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
+from sime.toy import nearest_mode, toy_obs, two_mode_episodes
+
+TOY = dict(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=8, down_dims=(64,), step_embed_dim=32)
+
+
+@pytest.fixture(scope="module")
+def toy_policy(tmp_path_factory):
+    torch.manual_seed(0)
+    data = WindowDataset(two_mode_episodes(400, seed=0), n_obs_steps=1, horizon=8)
+    ckpt = tmp_path_factory.mktemp("toy") / "policy.pt"
+    policy = train(DiffusionPolicy(**TOY), data, TrainConfig(iterations=700, batch_size=64, lr=1e-3, warmup=50), ckpt, progress=False)
+    return policy, ckpt
+
+
+def sample(policy, o, n=200, seed=0):
+    obs = torch.from_numpy(toy_obs(o, n))
+    return policy.predict_action(obs, generator=torch.Generator().manual_seed(seed)).numpy()
+
+
+def test_reproduces_both_modes_and_lands_on_them(toy_policy):
+    policy, _ = toy_policy
+    mode, dist = nearest_mode(sample(policy, 0.0))
+    assert (dist < 0.15).mean() > 0.9, "samples fall between the modes"
+    assert 0.15 < mode.mean() < 0.85, f"one mode collapsed: share of mode B = {mode.mean():.2f}"
+    for o, expected in ((-0.9, 0), (0.9, 1)):
+        mode, dist = nearest_mode(sample(policy, o))
+        assert (mode == expected).mean() > 0.9 and (dist < 0.15).mean() > 0.9
+
+
+def test_checkpoint_loads_and_samples_reproducibly(toy_policy):
+    policy, ckpt = toy_policy
+    loaded = load_policy(ckpt)
+    assert np.array_equal(sample(loaded, 0.9, n=4, seed=3), sample(policy, 0.9, n=4, seed=3))
+    with pytest.raises(ValueError, match="obs_dim: checkpoint 2, config 3"):
+        load_policy(ckpt, config=DiffusionPolicy(**dict(TOY, obs_dim=3)).config)
+
+
+def test_exploration_switches_modes_where_the_policy_is_certain(toy_policy):
+    policy, _ = toy_policy
+    plain_mode, _ = nearest_mode(sample(policy, -0.8))
+    policy.model = ExplorationSampler(policy.model, noise_scale=1.5, schedule="constant", generator=torch.Generator().manual_seed(0))
+    try:
+        explored_mode, _ = nearest_mode(sample(policy, -0.8))
+    finally:
+        policy.model = policy.model.denoiser
+    assert explored_mode.mean() > plain_mode.mean() + 0.05
+
+
+def test_wrong_observation_shape_names_the_dimension():
+    policy = DiffusionPolicy(**TOY)
+    with pytest.raises(ValueError, match="obs_dim: expected 2, got 3"):
+        policy.predict_action(torch.zeros(2, 1, 3))
+    with pytest.raises(ValueError, match="n_obs_steps: expected 1, got 2"):
+        policy.predict_action(torch.zeros(2, 2, 2))
+    with pytest.raises(ValueError, match="horizon"):
+        DiffusionPolicy(**dict(TOY, n_action_steps=9))

@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+import torch
+
+from sime import DiffusionPolicy, Episode
+from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
+from sime.diffusion.agent import PolicyAgent
+from sime.toy import two_mode_episodes
+
+SMALL = dict(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=2, n_action_steps=4, down_dims=(16,), step_embed_dim=16)
+
+
+def test_windows_pad_edges_and_mask_the_padding():
+    obs = np.arange(5, dtype=np.float32)[:, None]
+    ep = Episode({"o": obs}, np.arange(5, dtype=np.float32)[:, None] * 10, weights=[1, 2, 0, 4, 5])
+    data = WindowDataset([ep], n_obs_steps=2, horizon=4)
+    assert len(data) == 4  # the window at step 2 has weight 0
+    first = 0
+    assert data.obs[first, :, 0].tolist() == [0, 0]  # history before the start repeats step 0
+    assert data.actions[first, :, 0].tolist() == [0, 0, 10, 20]
+    assert data.action_mask[first].tolist() == [0, 1, 1, 1]
+    last = -1
+    assert data.obs[last, :, 0].tolist() == [3, 4]
+    assert data.actions[last, :, 0].tolist() == [30, 40, 40, 40]
+    assert data.action_mask[last].tolist() == [1, 1, 0, 0]
+    assert data.weights.tolist() == [1, 2, 4, 5]
+    with pytest.raises(ValueError, match="weight 0"):
+        WindowDataset([ep.replace(weights=np.zeros(5))], 2, 4)
+
+
+def test_kill_and_resume_matches_an_uninterrupted_run(tmp_path):
+    data = WindowDataset(two_mode_episodes(20, seed=1), n_obs_steps=2, horizon=8)
+    cfg = TrainConfig(iterations=30, batch_size=16, seed=3, checkpoint_every=10)
+    torch.manual_seed(0)
+    reference = train(DiffusionPolicy(**SMALL), data, cfg, progress=False)
+
+    class Interrupt(Exception):
+        pass
+
+    ckpt = tmp_path / "ckpt.pt"
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(**SMALL)
+    calls = {"n": 0}
+    original = policy.compute_loss
+
+    def dies_at_step_17(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 17:
+            raise Interrupt
+        return original(*args, **kwargs)
+
+    policy.compute_loss = dies_at_step_17
+    with pytest.raises(Interrupt):
+        train(policy, data, cfg, ckpt, progress=False)
+    assert torch.load(ckpt, weights_only=False)["step"] == 10
+    resumed = train(DiffusionPolicy(**SMALL), data, cfg, ckpt, progress=False)
+    for k, v in reference.state_dict().items():
+        assert torch.allclose(v, resumed.state_dict()[k], atol=1e-6), k
+
+
+def test_weighted_loss_ignores_zero_weight_samples():
+    policy = DiffusionPolicy(**SMALL)
+    policy.fit_normalizers(torch.randn(50, 2), torch.randn(50, 2))
+    obs, actions = torch.randn(4, 2, 2), torch.randn(4, 8, 2)
+    weights = torch.tensor([1.0, 0.0, 1.0, 0.0])
+    a = policy.compute_loss(obs, actions, weights, generator=torch.Generator().manual_seed(0))
+    garbage = actions.clone()
+    garbage[1] = garbage[3] = 100.0
+    b = policy.compute_loss(obs, garbage, weights, generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(a, b)
+
+
+def test_agent_calls_the_policy_once_per_chunk_for_all_envs():
+    policy = DiffusionPolicy(**SMALL)
+    policy.fit_normalizers(torch.randn(50, 2), torch.randn(50, 2))
+    agent = PolicyAgent(policy, num_envs=3, generator=torch.Generator().manual_seed(0))
+    obs = np.zeros((3, 2), np.float32)
+    for _ in range(8):
+        assert agent.act(obs).shape == (3, 2)
+    assert agent.policy_calls == 2
+    agent.reset(1)
+    agent.act(obs)
+    assert agent.policy_calls == 3
+    with pytest.raises(ValueError, match="shape \\(3, 2\\)"):
+        agent.act(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="obs_keys"):
+        agent.act({"a": obs})
