@@ -1,0 +1,50 @@
+"""Simulated task suites: the only part of sime that imports a simulator.
+
+Importing this module registers gymnasium ids (the simulators themselves load on ``make``):
+
+- ``sime/Lift-v0``, ``sime/Can-v0``, ``sime/Square-v0``, ``sime/Transport-v0``,
+  ``sime/ToolHang-v0``: RoboMimic tasks on robosuite, robomimic's evaluation horizons;
+- ``sime/MetaWorld-<task>-v3`` for the 50 Meta-World v3 tasks, 500 steps.
+
+``gym.make("sime.envs:sime/Lift-v0")`` imports and registers in one call.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from sime.envs.metaworld import MAX_EPISODE_STEPS, MetaWorldEnv, task_names
+from sime.envs.robomimic import TASKS, RobomimicEnv, low_dim_keys
+
+__all__ = ["MetaWorldEnv", "RobomimicEnv", "env_id", "low_dim_keys", "make_env", "register_envs", "task_names"]
+
+
+def env_id(task: str) -> str:
+    """The registered id of a task: ``Lift`` → ``sime/Lift-v0``, ``pick-place-v3`` → ``sime/MetaWorld-pick-place-v3``."""
+    if task in TASKS:
+        return f"sime/{task}-v0"
+    if task.endswith("-v3"):
+        return f"sime/MetaWorld-{task}"
+    raise ValueError(f"unknown task {task!r}: a RoboMimic task {sorted(TASKS)} or a Meta-World v3 name")
+
+
+def register_envs() -> None:
+    for task, spec in TASKS.items():
+        if env_id(task) not in gym.registry:
+            gym.register(env_id(task), "sime.envs.robomimic:RobomimicEnv", max_episode_steps=spec.horizon, kwargs={"task": task})
+    try:
+        names = task_names()
+    except ImportError:  # Meta-World is an optional extra
+        names = []
+    for task in names:
+        if env_id(task) not in gym.registry:
+            gym.register(env_id(task), "sime.envs.metaworld:MetaWorldEnv", max_episode_steps=MAX_EPISODE_STEPS, kwargs={"task": task})
+
+
+def make_env(task: str, **kwargs) -> gym.Env:
+    """``gym.make`` by task name, with registration done."""
+    register_envs()
+    return gym.make(env_id(task), **kwargs)
+
+
+register_envs()

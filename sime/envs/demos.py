@@ -1,0 +1,94 @@
+"""Demonstrations from the scripted experts, in robomimic's HDF5 layout."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+from sime.envs import make_env
+from sime.envs.experts import make_expert
+from sime.envs.robomimic import RobomimicEnv
+from sime.episodes import Episode
+from sime.storage import write_hdf5
+
+
+def as_obs_dict(obs: Any) -> dict[str, np.ndarray]:
+    """Dict observations as they are; a flat observation under the key ``"obs"``."""
+    return dict(obs) if isinstance(obs, dict) else {"obs": np.asarray(obs)}
+
+
+def record_expert_episode(env: gym.Env, expert, seed: int, rng: np.random.Generator) -> Episode:
+    """Run the expert from ``env.reset(seed=seed)`` until the first success or the time limit."""
+    obs, _ = env.reset(seed=seed)
+    expert.reset(env.unwrapped, rng)
+    sim = env.unwrapped
+    observations, actions, rewards, states = [], [], [], []
+    metadata: dict[str, Any] = {"source": "scripted_expert", "seed": seed}
+    if isinstance(sim, RobomimicEnv):
+        metadata["model_file"] = sim.get_state()["model"]
+    else:
+        metadata["initial_state"] = {k: np.asarray(v).tolist() for k, v in sim.get_state().items()}
+    success = False
+    while True:
+        if isinstance(sim, RobomimicEnv):
+            states.append(sim.get_state()["states"])
+        action = expert(obs)
+        observations.append(as_obs_dict(obs))
+        obs, reward, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        rewards.append(reward)
+        success = bool(info["success"])
+        if success or terminated or truncated:
+            break
+    return Episode(
+        observations={k: np.stack([o[k] for o in observations]) for k in observations[0]},
+        actions=np.stack(actions),
+        rewards=np.array(rewards, np.float32),
+        success=success,
+        states=np.stack(states) if states else None,
+        metadata=metadata,
+    )
+
+
+def collect_demos(task: str, count: int, seed: int = 0, progress: bool = True, max_tries: int | None = None) -> list[Episode]:
+    """``count`` successful expert demonstrations of ``task``, from initial states seeded by ``seed``."""
+    if count < 1:
+        raise ValueError(f"count must be positive, got {count}")
+    env = make_env(task)
+    expert = make_expert(task)
+    max_tries = max_tries or 3 * count + 10
+    demos: list[Episode] = []
+    tries = 0
+    with tqdm(total=count, desc=f"demos {task}", disable=not progress, leave=False) as bar:
+        while len(demos) < count:
+            if tries >= max_tries:
+                raise RuntimeError(f"the {task} expert succeeded only {len(demos)} times in {tries} tries")
+            episode = record_expert_episode(env, expert, seed * 100_003 + tries, np.random.default_rng([seed, tries]))
+            tries += 1
+            if episode.success:
+                demos.append(episode.replace(initial_state_id=len(demos)))
+                bar.update(1)
+    env.close()
+    return demos
+
+
+def env_args_for(task: str) -> dict[str, Any]:
+    """robomimic's ``env_args`` for a task (sime adds ``sime_task``)."""
+    from sime.envs import env_id
+
+    spec = gym.spec(env_id(task))
+    if spec.entry_point.endswith("RobomimicEnv"):
+        from sime.envs.robomimic import TASKS
+
+        return {"env_name": TASKS[task].env_name, "type": 1, "env_kwargs": {}, "sime_task": task}
+    return {"env_name": task, "type": "metaworld", "env_kwargs": {}, "sime_task": task}
+
+
+def write_demos(task: str, count: int, path: str | os.PathLike, seed: int = 0, progress: bool = True) -> Path:
+    """Collect and write ``count`` demonstrations to a robomimic-format HDF5 file."""
+    return write_hdf5(path, collect_demos(task, count, seed, progress), env_args=env_args_for(task))

@@ -1,0 +1,200 @@
+"""RoboMimic tasks (robosuite 1.5) as gymnasium envs with exact state restore.
+
+Observations are robomimic's low-dimensional keys in robomimic's order, so that a policy
+trained on a real robomimic HDF5 file runs here unchanged. ``get_state()`` returns
+robomimic's state dict (``model`` XML + flattened ``states``) and ``reset_to(state)``
+restores it, also into a fresh instance.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class RobomimicTask:
+    env_name: str  # robosuite's class name, as in robomimic's env_args
+    robots: tuple[str, ...]
+    horizon: int  # robomimic's evaluation horizon (PH)
+    object_dim: int
+    extra_kwargs: tuple[tuple[str, Any], ...] = ()
+
+
+TASKS: dict[str, RobomimicTask] = {
+    "Lift": RobomimicTask("Lift", ("Panda",), 400, 10),
+    "Can": RobomimicTask("PickPlaceCan", ("Panda",), 400, 14),
+    "Square": RobomimicTask("NutAssemblySquare", ("Panda",), 400, 14),
+    "Transport": RobomimicTask(
+        "TwoArmTransport", ("Panda", "Panda"), 700, 41, (("env_configuration", "single-arm-opposed"),)
+    ),
+    "ToolHang": RobomimicTask("ToolHang", ("Panda",), 700, 44),
+}
+
+ROBOT_KEYS = ("eef_pos", "eef_quat", "gripper_qpos")
+ROBOT_KEY_DIMS = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2}
+
+
+def low_dim_keys(task: str) -> tuple[str, ...]:
+    """robomimic's low-dim observation keys for a task, in robomimic's order."""
+    robots = len(TASKS[task].robots)
+    return tuple(f"robot{r}_{k}" for r in range(robots) for k in ROBOT_KEYS) + ("object",)
+
+
+def _quiet_robosuite() -> None:
+    # robosuite warns about optional extras on every import; keep only real errors.
+    for name in ("robosuite_logs", "robosuite"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+class RobomimicEnv(gym.Env):
+    """A RoboMimic task on robosuite: Panda robots, OSC_POSE delta control at 20 Hz.
+
+    ``info["success"]`` is true from the first success on (robosuite re-checks it every
+    step); with ``terminate_on_success`` the episode ends there. The reward is sparse:
+    1.0 on a step where the task is solved.
+
+    Args:
+        task: one of ``Lift``, ``Can``, ``Square``, ``Transport``, ``ToolHang``.
+        terminate_on_success: end the episode at the first success.
+        obs_keys: the observation keys (default: robomimic's low-dim keys).
+        seed: seeds robosuite's generator (placements and initial joint noise).
+        suite_kwargs: passed to ``robosuite.make`` (e.g. ``control_freq``).
+
+    Example:
+        >>> import gymnasium as gym, sime.envs  # doctest: +SKIP
+        >>> env = gym.make("sime/Lift-v0")      # doctest: +SKIP
+        >>> obs, info = env.reset(seed=0)       # doctest: +SKIP
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        task: str = "Lift",
+        terminate_on_success: bool = False,
+        obs_keys: Sequence[str] | None = None,
+        seed: int | None = None,
+        **suite_kwargs: Any,
+    ):
+        if task not in TASKS:
+            raise ValueError(f"unknown RoboMimic task {task!r}; expected one of {sorted(TASKS)}")
+        _quiet_robosuite()
+        import robosuite
+        from robosuite.controllers import load_composite_controller_config
+
+        self.task = task
+        self.spec_ = TASKS[task]
+        self.terminate_on_success = terminate_on_success
+        self.obs_keys = tuple(obs_keys or low_dim_keys(task))
+        kwargs = dict(
+            env_name=self.spec_.env_name,
+            robots=list(self.spec_.robots),
+            controller_configs=load_composite_controller_config(robot="Panda"),
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            use_camera_obs=False,
+            use_object_obs=True,
+            reward_shaping=False,
+            control_freq=20,
+            ignore_done=True,
+            hard_reset=False,
+            seed=seed,
+            **dict(self.spec_.extra_kwargs),
+        )
+        kwargs.update(suite_kwargs)
+        self.env_kwargs = {k: v for k, v in kwargs.items() if k != "env_name"}
+        self.suite = robosuite.make(**kwargs)
+        # Compile the model once from its own XML, as any instance restoring our states will:
+        # the XML rounds floats, and only then do a restore and the original simulate alike.
+        self._model_xml = self.suite.sim.model.get_xml()
+        self.suite.reset_from_xml_string(self.suite.edit_model_xml(self._model_xml))
+        raw = self._observe()
+        missing = [k for k in self.obs_keys if k not in raw]
+        if missing:
+            raise ValueError(f"{task} has no observation keys {missing}; it has {sorted(raw)}")
+        self.observation_space = gym.spaces.Dict(
+            [(k, gym.spaces.Box(-np.inf, np.inf, raw[k].shape, np.float32)) for k in self.obs_keys]
+        )
+        low, high = self.suite.action_spec
+        self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self._succeeded = False
+
+    # --- gymnasium API -------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            # in place: the placement samplers hold a reference to this same generator
+            self.suite.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+        self.suite.reset()
+        return self._fresh_observation(), self._info()
+
+    def step(self, action: np.ndarray):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"{self.task} expects actions of shape {self.action_space.shape}, got {action.shape}")
+        raw, reward, _, _ = self.suite.step(np.clip(action, self.action_space.low, self.action_space.high))
+        solved = bool(self.suite._check_success())
+        self._succeeded |= solved
+        terminated = self._succeeded and self.terminate_on_success
+        return self._select(raw), float(solved), terminated, False, self._info()
+
+    def close(self) -> None:
+        self.suite.close()
+
+    # --- state protocol of MultiAttemptWrapper -------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """robomimic's state dict: the model XML and the flattened MuJoCo state."""
+        return {"model": self._model_xml, "states": np.array(self.suite.sim.get_state().flatten())}
+
+    def reset_to(self, state: dict[str, Any]):
+        """Restore a state from :meth:`get_state` (or a robomimic file's ``states`` + ``model_file``)."""
+        if "states" not in state:
+            raise ValueError(f"a RoboMimic state needs 'states' (and usually 'model'), got keys {sorted(state)}")
+        model = state.get("model")
+        if model is not None and model != self._model_xml:
+            # Another model (e.g. a different Lift cube size): rebuild it, as robomimic does.
+            self.suite.reset_from_xml_string(self.suite.edit_model_xml(model))
+            self._model_xml = model
+        else:
+            self.suite.reset()
+        self.suite.sim.set_state_from_flattened(np.asarray(state["states"]))
+        self.suite.sim.forward()
+        for robot in self.suite.robots:
+            # The OSC nullspace target is the qpos at controller load, and it is not in the state.
+            robot._load_controller()
+            robot.composite_controller.update_state()
+            robot.composite_controller.reset()
+        return self._fresh_observation(), self._info()
+
+    # --- helpers ---------------------------------------------------------------------------
+    def _fresh_observation(self) -> dict[str, np.ndarray]:
+        # Observables keep sampling timers, and after a reset relative fields lag one update:
+        # restart the timers and force two updates so that reset and restore read the same.
+        self._succeeded = False
+        for observable in self.suite._observables.values():
+            observable.reset()
+        self.suite._get_observations(force_update=True)
+        return self._select(self.suite._get_observations(force_update=True))
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        raw = dict(self.suite._get_observations(force_update=True))
+        raw["object"] = raw.get("object-state")
+        return {k: v for k, v in raw.items() if v is not None}
+
+    def _select(self, raw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {k: np.asarray(raw["object-state" if k == "object" else k], dtype=np.float32) for k in self.obs_keys}
+
+    def _info(self) -> dict[str, Any]:
+        return {"success": self._succeeded}
+
+    def env_args(self) -> dict[str, Any]:
+        """robomimic's ``env_args`` for this env (type 1 = robosuite)."""
+        import robosuite
+
+        kwargs = {k: v for k, v in self.env_kwargs.items() if k not in ("seed",)}
+        return {"env_name": self.spec_.env_name, "env_version": robosuite.__version__, "type": 1, "env_kwargs": kwargs}

@@ -1,0 +1,225 @@
+"""Batched multi-attempt rollouts of a chunk policy, with the paper's exploration settings.
+
+Each worker process holds one env inside a :class:`~sime.MultiAttemptWrapper` and plays all
+attempts of one initial state (restored and checked by the wrapper), while the N workers
+play N initial states side by side; the policy is called once per action chunk for all
+workers that need one. Finished episodes go to an :class:`~sime.storage.EpisodeStore` as
+they end, so a killed collection resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from typing import Any, Callable, Iterator, Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from sime.diffusion.agent import PolicyAgent
+from sime.diffusion.policy import DiffusionPolicy
+from sime.episodes import Episode
+from sime.exploration import ExplorationSampler
+from sime.storage import EpisodeStore
+from sime.wrappers import MultiAttemptWrapper
+
+EnvFactory = Callable[[], gym.Env]
+ExplorationKind = Literal["none", "modal", "action", "ddim"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Exploration:
+    """How a rollout explores: none, SIME's modal-level noise, or one of the paper's baselines.
+
+    Args:
+        kind: ``"none"`` (deterministic DDIM), ``"modal"`` (SIME), ``"action"`` (action-level
+            Gaussian noise), ``"ddim"`` (DDIM η > 0, "Diffusion Randomness").
+        noise_scale: σ of the modal noise on the conditioning.
+        schedule: γ's name for the modal noise (``annealed``, ``reversed``, ``constant``).
+        action_std: std of the action-level noise, in env units.
+        eta: DDIM η for ``kind="ddim"``.
+    """
+
+    kind: ExplorationKind = "none"
+    noise_scale: float = 0.01
+    schedule: str = "annealed"
+    action_std: float = 0.05
+    eta: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("none", "modal", "action", "ddim"):
+            raise ValueError(f"exploration kind must be none, modal, action or ddim, got {self.kind!r}")
+        if self.noise_scale < 0 or self.action_std < 0 or not 0 <= self.eta <= 1:
+            raise ValueError(f"noise_scale and action_std must be >= 0 and eta in [0, 1], got {self}")
+
+    def describe(self) -> dict[str, Any]:
+        """The settings that matter for this kind (stored as episode provenance)."""
+        fields = {"none": (), "modal": ("noise_scale", "schedule"), "action": ("action_std",), "ddim": ("eta",)}
+        return {"kind": self.kind, **{f: getattr(self, f) for f in fields[self.kind]}}
+
+
+@contextlib.contextmanager
+def exploring(policy: DiffusionPolicy, exploration: Exploration, generator: torch.Generator) -> Iterator[dict[str, float]]:
+    """Set ``policy`` up for ``exploration`` and yield the sampling kwargs of :class:`PolicyAgent`."""
+    if exploration.kind != "modal":
+        yield {
+            "eta": exploration.eta if exploration.kind == "ddim" else 0.0,
+            "action_noise_std": exploration.action_std if exploration.kind == "action" else 0.0,
+        }
+        return
+    denoiser = policy.model
+    policy.model = ExplorationSampler(
+        denoiser,
+        noise_scale=exploration.noise_scale,
+        schedule=exploration.schedule,
+        num_train_timesteps=policy.config.num_train_timesteps,
+        generator=generator,
+    )
+    try:
+        yield {"eta": 0.0, "action_noise_std": 0.0}
+    finally:
+        policy.model = denoiser
+
+
+def state_seeds(seed: int, num_states: int) -> list[int]:
+    """The reset seeds of initial states 0..num_states−1 for a collection seeded by ``seed``."""
+    return np.random.default_rng(seed).integers(0, 2**31 - 1, size=num_states).tolist()
+
+
+def make_vector_env(env_fn: EnvFactory, num_envs: int, attempts: int, asynchronous: bool = True) -> gym.vector.VectorEnv:
+    """N workers, each ``MultiAttemptWrapper(env_fn(), attempts)``, with resets under our control."""
+    fns = [lambda: MultiAttemptWrapper(env_fn(), attempts=attempts)] * num_envs
+    kwargs = dict(autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    if asynchronous:
+        return gym.vector.AsyncVectorEnv(fns, **kwargs)
+    return gym.vector.SyncVectorEnv(fns, **kwargs)
+
+
+def collect(
+    policy: DiffusionPolicy,
+    env_fn: EnvFactory,
+    num_states: int,
+    attempts: int,
+    exploration: Exploration = Exploration(),
+    seed: int = 0,
+    store: EpisodeStore | None = None,
+    num_envs: int = 2,
+    asynchronous: bool = True,
+    metadata: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> list[Episode]:
+    """Roll ``policy`` out ``attempts`` times from each of ``num_states`` initial states.
+
+    Initial states are fixed by ``seed`` (:func:`state_seeds`); episodes are tagged with
+    ``initial_state_id``, ``attempt``, ``success`` and ``metadata`` plus the exploration
+    settings and seed. States whose attempts are all in ``store`` are skipped, so calling
+    again with the same store resumes a killed run. Returns the episodes of all states.
+    """
+    if num_states < 1 or attempts < 1 or num_envs < 1:
+        raise ValueError(f"num_states, attempts and num_envs must be positive, got {num_states}, {attempts}, {num_envs}")
+    seeds = state_seeds(seed, num_states)
+    done = store.keys() if store is not None else set()
+    jobs = [s for s in range(num_states) if not all((s, a) in done for a in range(attempts))]
+    provenance = dict(metadata or {}, exploration=exploration.describe(), collection_seed=seed)
+    finished: list[Episode] = []
+    if jobs:
+        num_envs = min(num_envs, len(jobs))
+        generator = torch.Generator().manual_seed(seed)
+        envs = make_vector_env(env_fn, num_envs, attempts, asynchronous)
+        try:
+            with exploring(policy, exploration, generator) as sampling:
+                agent = PolicyAgent(policy, num_envs, generator=generator, **sampling)
+                runner = _BatchRunner(envs, agent, seeds, attempts, provenance, store, done)
+                finished = runner.run(jobs, progress)
+        finally:
+            envs.close()
+    previous = [ep for ep in (store.episodes() if store is not None else []) if ep.initial_state_id < num_states]
+    by_key = {(ep.initial_state_id, ep.attempt): ep for ep in previous + finished}
+    return [by_key[k] for k in sorted(by_key)]
+
+
+class _BatchRunner:
+    """Steps N workers together and hands out the jobs (initial states) as workers free up."""
+
+    def __init__(self, envs, agent: PolicyAgent, seeds, attempts, provenance, store, done):
+        self.envs, self.agent, self.seeds, self.attempts = envs, agent, seeds, attempts
+        self.provenance, self.store, self.done = provenance, store, done
+        n = envs.num_envs
+        self.job = [-1] * n  # initial state each worker plays (−1: idle)
+        self.attempt = [0] * n
+        self.trace: list[list] = [[] for _ in range(n)]
+
+    def run(self, jobs: list[int], progress: bool) -> list[Episode]:
+        queue = list(jobs)
+        finished: list[Episode] = []
+        bar = tqdm(total=len(jobs) * self.attempts, desc="rollouts", disable=not progress, leave=False)
+        n = self.envs.num_envs
+        obs = self._reset(np.ones(n, bool), queue)
+        while any(j >= 0 for j in self.job):
+            actions = self.agent.act(obs)
+            next_obs, rewards, terminated, truncated, infos = self.envs.step(actions)
+            ended = np.logical_or(terminated, truncated)
+            for i in range(n):
+                if self.job[i] < 0:
+                    continue
+                self.trace[i].append((_slot(obs, i), actions[i], rewards[i], bool(infos["success"][i])))
+                if ended[i]:
+                    episode = self._finish(i)
+                    finished.append(episode)
+                    bar.update(1)
+                    wins = sum(ep.success for ep in finished)
+                    bar.set_postfix(states=f"{len({e.initial_state_id for e in finished})}", success=f"{wins / len(finished):.2f}")
+            obs = next_obs
+            if ended.any():
+                obs = self._merge(obs, self._reset(ended, queue), ended)
+        bar.close()
+        return finished
+
+    def _finish(self, i: int) -> Episode:
+        steps = self.trace[i]
+        self.trace[i] = []
+        keys = steps[0][0].keys()
+        episode = Episode(
+            observations={k: np.stack([s[0][k] for s in steps]) for k in keys},
+            actions=np.stack([s[1] for s in steps]),
+            rewards=np.array([s[2] for s in steps], np.float32),
+            success=any(s[3] for s in steps),
+            initial_state_id=self.job[i],
+            attempt=self.attempt[i],
+            metadata=dict(self.provenance),
+        )
+        key = (episode.initial_state_id, episode.attempt)
+        if self.store is not None and key not in self.done:
+            self.store.append(episode)
+            self.done.add(key)
+        self.attempt[i] += 1
+        if self.attempt[i] == self.attempts:
+            self.job[i] = -1  # this state is done; _reset hands out the next one
+        return episode
+
+    def _reset(self, mask: np.ndarray, queue: list[int]):
+        seeds: list[int | None] = [None] * self.envs.num_envs
+        for i in np.flatnonzero(mask):
+            if self.job[i] < 0 and queue:
+                self.job[i], self.attempt[i] = queue.pop(0), 0
+                seeds[i] = self.seeds[self.job[i]]  # attempt 0: a new initial state
+            self.agent.reset(int(i))
+        obs, infos = self.envs.reset(seed=seeds, options={"reset_mask": mask})
+        for i in np.flatnonzero(mask):
+            if self.job[i] >= 0 and infos["attempt"][i] != self.attempt[i]:
+                raise RuntimeError(f"worker {i} is at attempt {infos['attempt'][i]}, expected {self.attempt[i]}")
+        return obs
+
+    @staticmethod
+    def _merge(obs, fresh, mask):
+        if isinstance(obs, dict):
+            return {k: np.where(mask.reshape(-1, *[1] * (obs[k].ndim - 1)), fresh[k], obs[k]) for k in obs}
+        return np.where(mask.reshape(-1, *[1] * (obs.ndim - 1)), fresh, obs)
+
+
+def _slot(obs: Any, i: int) -> dict[str, np.ndarray]:
+    if isinstance(obs, dict):
+        return {k: np.array(v[i]) for k, v in obs.items()}
+    return {"obs": np.array(obs[i])}

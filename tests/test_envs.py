@@ -1,0 +1,119 @@
+"""The task suites on the real simulators (robosuite 1.5.2, Meta-World 3.1.1), kept small."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+pytest.importorskip("metaworld")
+
+from sime import MultiAttemptWrapper  # noqa: E402
+from sime.envs import MetaWorldEnv, RobomimicEnv, env_id, low_dim_keys, make_env  # noqa: E402
+from sime.envs.demos import collect_demos, write_demos  # noqa: E402
+from sime.envs.experts import make_expert  # noqa: E402
+from sime.storage import read_env_args, read_hdf5  # noqa: E402
+
+OBS_DIMS = {"Lift": 19, "Can": 23, "Square": 23, "Transport": 59, "ToolHang": 53}
+HORIZONS = {"Lift": 400, "Can": 400, "Square": 400, "Transport": 700, "ToolHang": 700}
+
+
+def flat(obs, keys):
+    return np.concatenate([obs[k] for k in keys])
+
+
+@pytest.mark.parametrize("task", list(OBS_DIMS))
+def test_robomimic_ids_keys_and_shapes(task):
+    env = gym.make(env_id(task))
+    obs, info = env.reset(seed=0)
+    keys = low_dim_keys(task)
+    assert list(obs) == list(keys) and sum(obs[k].size for k in keys) == OBS_DIMS[task]
+    assert env.spec.max_episode_steps == HORIZONS[task]
+    assert env.action_space.shape == ((14,) if task == "Transport" else (7,))
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample() * 0)
+    assert info["success"] is False and not terminated and reward == 0.0
+    env.close()
+
+
+def rollout(env, actions):
+    return np.stack([flat(env.step(a)[0], env.obs_keys) for a in actions])
+
+
+def test_robosuite_restore_is_exact_in_the_same_and_in_a_fresh_instance():
+    env = RobomimicEnv("Lift", seed=0)
+    first = flat(env.reset(seed=3)[0], env.obs_keys)
+    state = env.get_state()
+    actions = np.random.default_rng(0).uniform(-0.5, 0.5, (50, 7))
+    reference = rollout(env, actions)
+    restored = flat(env.reset_to(state)[0], env.obs_keys)
+    assert np.array_equal(restored, first)
+    assert np.abs(rollout(env, actions) - reference).max() <= 1e-6
+    fresh = RobomimicEnv("Lift", seed=99)
+    fresh.reset(seed=5)
+    assert np.array_equal(flat(fresh.reset_to(state)[0], fresh.obs_keys), first)
+    divergence = np.abs(rollout(fresh, actions) - reference).max()
+    print(f"fresh-instance divergence over 50 steps: {divergence:.3g}")
+    assert divergence <= 1e-6
+    with pytest.raises(ValueError, match="'states'"):
+        env.reset_to({"model": state["model"]})
+
+
+def test_robosuite_reset_seed_repeats_and_wrapper_restores():
+    env = MultiAttemptWrapper(make_env("Can"), attempts=2)
+    a, info_a = env.reset(seed=11)
+    env.step(env.action_space.sample())
+    b, info_b = env.reset()
+    assert env.uses_state_api and info_b["attempt"] == 1
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    c, _ = env.reset()
+    assert not np.array_equal(a["object"], c["object"])
+    env.close()
+
+
+def test_metaworld_restore_is_bitwise_and_success_is_sticky():
+    env = MetaWorldEnv("pick-place-v3", seed=0)
+    first, _ = env.reset(seed=1)
+    state = env.get_state()
+    expert = make_expert("pick-place-v3")
+    obs, success_steps = first, []
+    for t in range(150):
+        obs, _, _, _, info = env.step(expert(obs))
+        success_steps.append(info["success"])
+    assert any(success_steps) and all(success_steps[success_steps.index(True):])
+    other = MetaWorldEnv("pick-place-v3", seed=7)
+    other.reset()
+    assert np.array_equal(other.reset_to(state)[0], first)
+    assert np.array_equal(env.reset_to(state)[0], first)
+    with pytest.raises(ValueError, match="rand_vec"):
+        env.reset_to({"rand_vec": np.zeros(2)})
+    wrapped = MultiAttemptWrapper(make_env("reach-wall-v3"), attempts=3)
+    firsts = [wrapped.reset(seed=0 if i == 0 else None)[0] for i in range(4)]
+    assert np.array_equal(firsts[0], firsts[2]) and not np.array_equal(firsts[0], firsts[3])
+
+
+@pytest.mark.parametrize("task,states", [("Lift", 3), ("Can", 2), ("Square", 2), ("push-wall-v3", 3)])
+def test_experts_solve_a_handful_of_states(task, states):
+    demos = collect_demos(task, states, seed=1, progress=False, max_tries=states + 2)
+    assert len(demos) == states and all(d.success for d in demos)
+    assert len({len(d) for d in demos}) > 1 or states == 1  # randomized approaches differ
+
+
+def test_demo_file_round_trips_and_restores_its_states(tmp_path):
+    path = write_demos("Lift", 2, tmp_path / "lift.hdf5", seed=0, progress=False)
+    demos = read_hdf5(path)
+    assert read_env_args(path)["env_name"] == "Lift"
+    assert len(demos) == 2 and all(d.success and d.states is not None for d in demos)
+    assert demos[0].obs_keys == list(low_dim_keys("Lift"))
+    env = RobomimicEnv("Lift", seed=42)
+    obs, _ = env.reset_to({"model": demos[1].metadata["model_file"], "states": demos[1].states[0]})
+    assert np.array_equal(flat(obs, env.obs_keys), demos[1].obs_array(env.obs_keys)[0])
+    replay = rollout(env, demos[1].actions[:20])
+    assert np.abs(replay[:-1] - demos[1].obs_array(env.obs_keys)[1:20]).max() <= 1e-6
+
+
+def test_unknown_tasks_are_named():
+    with pytest.raises(ValueError, match="'Stack'"):
+        RobomimicEnv("Stack")
+    with pytest.raises(ValueError, match="'pick-v3'"):
+        MetaWorldEnv("pick-v3")
+    with pytest.raises(ValueError, match="no scripted expert for 'Transport'"):
+        make_expert("Transport")
