@@ -109,6 +109,7 @@ def collect(
     asynchronous: bool = True,
     metadata: dict[str, Any] | None = None,
     progress: bool = True,
+    envs: gym.vector.VectorEnv | None = None,
 ) -> list[Episode]:
     """Roll ``policy`` out ``attempts`` times from each of ``num_states`` initial states.
 
@@ -116,6 +117,8 @@ def collect(
     ``initial_state_id``, ``attempt``, ``success`` and ``metadata`` plus the exploration
     settings and seed. States whose attempts are all in ``store`` are skipped, so calling
     again with the same store resumes a killed run. Returns the episodes of all states.
+    ``envs`` reuses workers from :func:`make_vector_env` (with at least ``attempts``
+    attempts) across calls, which saves their start-up (seconds per robosuite worker).
     """
     if num_states < 1 or attempts < 1 or num_envs < 1:
         raise ValueError(f"num_states, attempts and num_envs must be positive, got {num_states}, {attempts}, {num_envs}")
@@ -125,16 +128,18 @@ def collect(
     provenance = dict(metadata or {}, exploration=exploration.describe(), collection_seed=seed)
     finished: list[Episode] = []
     if jobs:
-        num_envs = min(num_envs, len(jobs))
+        owned = envs is None
+        if owned:
+            envs = make_vector_env(env_fn, min(num_envs, len(jobs)), attempts, asynchronous)
         generator = torch.Generator().manual_seed(seed)
-        envs = make_vector_env(env_fn, num_envs, attempts, asynchronous)
         try:
             with exploring(policy, exploration, generator) as sampling:
-                agent = PolicyAgent(policy, num_envs, generator=generator, **sampling)
+                agent = PolicyAgent(policy, envs.num_envs, generator=generator, **sampling)
                 runner = _BatchRunner(envs, agent, seeds, attempts, provenance, store, done)
                 finished = runner.run(jobs, progress)
         finally:
-            envs.close()
+            if owned:
+                envs.close()
     previous = [ep for ep in (store.episodes() if store is not None else []) if ep.initial_state_id < num_states]
     by_key = {(ep.initial_state_id, ep.attempt): ep for ep in previous + finished}
     return [by_key[k] for k in sorted(by_key)]

@@ -1,0 +1,265 @@
+"""The SIME self-improvement loop (paper, Method and Experimental Result), resumable on disk.
+
+Round r, per training seed: from π_r collect D_r without exploration (baseline arm) and
+D'_r with exploration (SIME arm) from the same initial states, apply the same selection
+F to both, train π_{r+1} on D_init ∪ F(D_0..D_r) and π'_{r+1} on D_init ∪ F(D'_0..D'_r)
+for the same number of iterations, and evaluate both on fixed held-out initial states.
+Every artifact (demos, checkpoints, episode stores, evaluations) lives under one folder;
+running again skips what is complete and resumes what is not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from functools import partial
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+
+from sime import selection
+from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, TrainConfig, WindowDataset, load_policy, train
+from sime.episodes import Episode
+from sime.rollout import Exploration, collect, make_vector_env, state_seeds
+from sime.storage import EpisodeStore, read_hdf5
+
+EVAL_SEED = 1_000_003  # evaluation states; collection rounds use 1000 + r
+SELECTIONS = ("inter_demo", "successes", "random")
+ARMS = ("baseline", "sime")
+
+
+@dataclasses.dataclass
+class ImproveConfig:
+    """Everything a ``sime improve`` run depends on; saved as ``config.json`` in the run folder."""
+
+    task: str = "push-wall-v3"
+    demos: int = 5
+    demo_seed: int = 0
+    rounds: int = 1
+    seeds: tuple[int, ...] = (0,)
+    collect_states: int = 10
+    collect_attempts: int = 5
+    eval_states: int = 10
+    eval_attempts: int = 5
+    selection: str = "inter_demo"
+    threshold: float = 0.5
+    exploration: Exploration = dataclasses.field(default_factory=lambda: Exploration("modal", noise_scale=0.1))
+    baseline: Exploration = dataclasses.field(default_factory=Exploration)
+    finetune: bool = False
+    train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(iterations=1000))
+    policy: dict[str, Any] = dataclasses.field(default_factory=dict)
+    max_episode_steps: int | None = None
+    num_envs: int = 8
+
+    def __post_init__(self) -> None:
+        if isinstance(self.exploration, dict):
+            self.exploration = Exploration(**self.exploration)
+        if isinstance(self.baseline, dict):
+            self.baseline = Exploration(**self.baseline)
+        if isinstance(self.train, dict):
+            self.train = TrainConfig(**self.train)
+        self.seeds = tuple(self.seeds)
+        for name in ("demos", "rounds", "collect_states", "collect_attempts", "eval_states", "eval_attempts", "num_envs"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if not self.seeds:
+            raise ValueError("seeds must name at least one training seed")
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
+        if not 0 <= self.threshold <= 1:
+            raise ValueError(f"threshold must be in [0, 1], got {self.threshold!r}")
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be positive, got {self.max_episode_steps!r}")
+        unknown = set(self.policy) - {f.name for f in dataclasses.fields(DiffusionPolicyConfig)}
+        if unknown:
+            raise ValueError(f"unknown policy settings {sorted(unknown)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_file(cls, path: str | Path, **overrides: Any) -> "ImproveConfig":
+        return cls(**{**json.loads(Path(path).read_text()), **overrides})
+
+
+def make_selector(config: ImproveConfig, reference: Sequence[Episode]) -> selection.Selector:
+    """F: SR < θ inter-demo selection, all successes, or a random successes subset of the same size."""
+    if config.selection == "inter_demo":
+        return selection.inter_demo(config.threshold)
+    if config.selection == "successes":
+        return selection.successes()
+    matched = len(selection.inter_demo(config.threshold)(reference))
+    kept = selection.successes()(reference)
+    return selection.compose(selection.successes(), selection.random_subset(min(matched, len(kept)), seed=0))
+
+
+def success_summary(episodes: Sequence[Episode]) -> dict[str, Any]:
+    """Success rate over all attempts, and per-state success counts (for the diversity analysis)."""
+    per_state: dict[int, list[int]] = {}
+    for ep in episodes:
+        per_state.setdefault(ep.initial_state_id, []).append(int(ep.success))
+    counts = [sum(v) for _, v in sorted(per_state.items())]
+    attempts = max((len(v) for v in per_state.values()), default=0)
+    return {
+        "success_rate": float(np.mean([ep.success for ep in episodes])) if episodes else 0.0,
+        "episodes": len(episodes),
+        "states": len(per_state),
+        "attempts": attempts,
+        "per_state_successes": counts,
+        "all_success": float(np.mean([c == attempts for c in counts])) if counts else 0.0,
+        "all_failure": float(np.mean([c == 0 for c in counts])) if counts else 0.0,
+    }
+
+
+class ImproveRun:
+    """One ``sime improve`` run folder: builds, or picks up, every artifact of the loop."""
+
+    def __init__(self, config: ImproveConfig, out: str | Path, env_fn: Callable | None = None, progress: bool = True):
+        self.config, self.out, self.progress = config, Path(out), progress
+        self.out.mkdir(parents=True, exist_ok=True)
+        saved = self.out / "config.json"
+        if saved.exists() and json.loads(saved.read_text()) != json.loads(json.dumps(config.to_dict())):
+            raise ValueError(f"{self.out} holds a run with another config; use a new folder or the same config")
+        saved.write_text(json.dumps(config.to_dict(), indent=2))
+        self.env_fn = env_fn or self._default_env_fn()
+        self._check_disjoint_states()
+        self._envs = None
+
+    def _default_env_fn(self) -> Callable:
+        from sime.envs import make_env
+
+        kwargs = {"terminate_on_success": True}
+        if self.config.max_episode_steps is not None:
+            kwargs["max_episode_steps"] = self.config.max_episode_steps
+        return partial(make_env, self.config.task, **kwargs)
+
+    def _check_disjoint_states(self) -> None:
+        evaluation = set(state_seeds(EVAL_SEED, self.config.eval_states))
+        for r in range(self.config.rounds):
+            if evaluation & set(state_seeds(1000 + r, self.config.collect_states)):
+                raise RuntimeError(f"collection round {r} shares initial states with the evaluation set")
+
+    # --- artifacts --------------------------------------------------------------------------
+    def demos(self) -> list[Episode]:
+        path = self.out / "demos.hdf5"
+        if not path.exists():
+            from sime.envs.demos import write_demos
+
+            write_demos(self.config.task, self.config.demos, path, self.config.demo_seed, self.progress)
+        return read_hdf5(path)
+
+    def policy(self, seed: int, round_: int, arm: str, data: Sequence[Episode], init: Path | None) -> Path:
+        """Train (or resume, or reuse) the policy of (seed, round, arm) on ``data``."""
+        path = self.out / f"seed{seed}" / f"round{round_}" / arm / "policy.pt"
+        if path.exists() and torch.load(path, weights_only=False)["step"] >= self.config.train.iterations:
+            return path
+        keys = tuple(data[0].obs_keys)
+        dataset = WindowDataset(data, self._policy_config(data).n_obs_steps, self._policy_config(data).horizon, keys)
+        torch.manual_seed(seed)
+        policy = DiffusionPolicy(self._policy_config(data))
+        if init is not None and self.config.finetune:
+            policy.load_state_dict(load_policy(init).state_dict())
+        train(policy, dataset, dataclasses.replace(self.config.train, seed=seed), path, progress=self.progress)
+        return path
+
+    def _policy_config(self, data: Sequence[Episode]) -> DiffusionPolicyConfig:
+        keys = tuple(data[0].obs_keys)
+        return DiffusionPolicyConfig(
+            obs_dim=data[0].obs_array(keys).shape[1], action_dim=data[0].actions.shape[1], obs_keys=keys, **self.config.policy
+        )
+
+    def rollouts(self, policy_path: Path, name: Path, states: int, attempts: int, exploration: Exploration, seed: int, meta) -> list[Episode]:
+        store = EpisodeStore(self.out / name)
+        policy = load_policy(policy_path)
+        episodes = collect(
+            policy, self.env_fn, states, attempts, exploration, seed, store,
+            num_envs=self.config.num_envs, metadata=dict(meta, policy=str(policy_path.relative_to(self.out))),
+            progress=self.progress, envs=self._workers(),
+        )
+        store.consolidate()
+        return episodes
+
+    def _workers(self):
+        if self._envs is None:
+            attempts = max(self.config.collect_attempts, self.config.eval_attempts)
+            self._envs = make_vector_env(self.env_fn, self.config.num_envs, attempts)
+        return self._envs
+
+    def close(self) -> None:
+        if self._envs is not None:
+            self._envs.close()
+            self._envs = None
+
+    # --- the loop -------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        cfg = self.config
+        demos = self.demos()
+        results: dict[str, Any] = {"config": cfg.to_dict(), "seeds": {}}
+        try:
+            for seed in cfg.seeds:
+                results["seeds"][str(seed)] = self._run_seed(seed, demos)
+                self._write(results)
+        finally:
+            self.close()
+        results["summary"] = summarize(results)
+        self._write(results)
+        return results
+
+    def _run_seed(self, seed: int, demos: list[Episode]) -> dict[str, Any]:
+        cfg = self.config
+        pi0 = self.policy(seed, 0, "init", demos, None)
+        rounds = [{"init": self._evaluate(pi0, seed, 0, "init")}]
+        current = {arm: pi0 for arm in ARMS}
+        selected: dict[str, list[Episode]] = {arm: [] for arm in ARMS}
+        for r in range(cfg.rounds):
+            entry: dict[str, Any] = {}
+            for arm, exploration in (("baseline", cfg.baseline), ("sime", cfg.exploration)):
+                meta = {"round": r, "arm": arm, "training_seed": seed}
+                collected = self.rollouts(
+                    current[arm], Path(f"seed{seed}/round{r}/{arm}/collect.hdf5"),
+                    cfg.collect_states, cfg.collect_attempts, exploration, 1000 + r, meta,
+                )
+                kept = make_selector(cfg, collected)(collected)
+                selected[arm] += kept
+                current[arm] = self.policy(seed, r + 1, arm, demos + selected[arm], current[arm])
+                entry[arm] = {
+                    "collected": success_summary(collected),
+                    "selected": len(kept),
+                    "training_episodes": len(demos) + len(selected[arm]),
+                    "eval": self._evaluate(current[arm], seed, r + 1, arm),
+                }
+            rounds.append(entry)
+        return {"rounds": rounds}
+
+    def _evaluate(self, policy_path: Path, seed: int, round_: int, arm: str) -> dict[str, Any]:
+        cfg = self.config
+        name = Path(f"seed{seed}/round{round_}/{arm}/eval.hdf5")
+        meta = {"round": round_, "arm": arm, "training_seed": seed, "evaluation": True}
+        episodes = self.rollouts(policy_path, name, cfg.eval_states, cfg.eval_attempts, Exploration(), EVAL_SEED, meta)
+        return success_summary(episodes)
+
+    def _write(self, results: dict[str, Any]) -> None:
+        tmp = self.out / ".results.json.tmp"
+        tmp.write_text(json.dumps(results, indent=2))
+        tmp.replace(self.out / "results.json")
+
+
+def summarize(results: dict[str, Any]) -> dict[str, Any]:
+    """Mean ± std over training seeds of each policy's evaluation success, per round."""
+    seeds = list(results["seeds"].values())
+    rounds = len(seeds[0]["rounds"])
+    table = []
+    for r in range(rounds):
+        arms = ["init"] if r == 0 else list(ARMS)
+        for arm in arms:
+            rates = [s["rounds"][r][arm]["eval"]["success_rate"] if r else s["rounds"][0]["init"]["success_rate"] for s in seeds]
+            table.append({"round": r, "arm": arm, "mean": float(np.mean(rates)), "std": float(np.std(rates)), "per_seed": rates})
+    return {"table": table}
+
+
+def run_improve(config: ImproveConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) the whole loop into ``out``; returns what it writes to ``results.json``."""
+    return ImproveRun(config, out, progress=progress).run()

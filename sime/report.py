@@ -1,0 +1,134 @@
+"""Tables and plots of a ``sime improve`` run folder (``sime report`` rebuilds them)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sime.storage import read_hdf5
+
+
+def result_table(results: dict[str, Any]) -> str:
+    """The paper's table: π0 / baseline π_r / SIME π'_r, mean ± std over seeds, relative increment."""
+    rows = results["summary"]["table"]
+    base = next(r for r in rows if r["arm"] == "init")["mean"]
+    cfg = results["config"]
+    lines = [
+        f"task {cfg['task']}: {len(results['seeds'])} seed(s), {cfg['eval_states']} states x {cfg['eval_attempts']} attempts",
+        f"{'round':>5}  {'policy':<10} {'success':>15}  {'vs pi0':>8}",
+    ]
+    for row in rows:
+        name = {"init": "pi0", "baseline": "baseline", "sime": "SIME"}[row["arm"]]
+        change = "" if row["arm"] == "init" else _relative(row["mean"], base)
+        lines.append(f"{row['round']:>5}  {name:<10} {row['mean']:>7.3f} ± {row['std']:.3f}  {change:>8}")
+    return "\n".join(lines)
+
+
+def _relative(value: float, base: float) -> str:
+    return f"{(value - base) / base * 100:+.0f}%" if base > 0 else f"{value - base:+.3f}"
+
+
+def diversity(results: dict[str, Any]) -> dict[str, Any]:
+    """Per-state success histograms of the collected data, without and with exploration (round 0)."""
+    out: dict[str, Any] = {}
+    for arm in ("baseline", "sime"):
+        counts = [c for s in results["seeds"].values() for c in s["rounds"][1][arm]["collected"]["per_state_successes"]]
+        attempts = next(iter(results["seeds"].values()))["rounds"][1][arm]["collected"]["attempts"]
+        hist = np.bincount(counts, minlength=attempts + 1).tolist()
+        out[arm] = {
+            "histogram": hist,
+            "attempts": attempts,
+            "all_or_nothing": float(np.mean([c in (0, attempts) for c in counts])),
+            "never_solved": float(np.mean([c == 0 for c in counts])),
+            "scenario_success": float(np.mean([c > 0 for c in counts])),
+        }
+    return out
+
+
+def plot_run(run: str | Path) -> list[Path]:
+    """Write the run's PNGs: success per round and arm, diversity histogram, trajectory overlay."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = Path(run)
+    results = json.loads((run / "results.json").read_text())
+    written = []
+    rows = results["summary"]["table"]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    init = next(r for r in rows if r["arm"] == "init")
+    for arm, color in (("baseline", "tab:blue"), ("sime", "tab:orange")):
+        series = [init] + [r for r in rows if r["arm"] == arm]
+        ax.errorbar([r["round"] for r in series], [r["mean"] for r in series], [r["std"] for r in series],
+                    marker="o", capsize=3, color=color, label=arm)
+    ax.set(xlabel="round", ylabel="evaluation success rate", ylim=(0, 1), title=results["config"]["task"])
+    ax.legend()
+    written.append(_save(fig, run / "success_by_round.png"))
+
+    div = diversity(results)
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    attempts = div["baseline"]["attempts"]
+    width = 0.4
+    for k, (arm, color) in enumerate((("baseline", "tab:blue"), ("sime", "tab:orange"))):
+        hist = np.array(div[arm]["histogram"], float)
+        ax.bar(np.arange(attempts + 1) + (k - 0.5) * width, hist / hist.sum(), width, color=color,
+               label=f"{arm} (all-or-nothing {div[arm]['all_or_nothing']:.2f})")
+    ax.set(xlabel=f"successes out of {attempts} attempts per initial state", ylabel="share of states",
+           title="diversity of collected data (round 0)")
+    ax.legend(fontsize=8)
+    written.append(_save(fig, run / "diversity.png"))
+    overlay = trajectory_overlay(run, results)
+    if overlay is not None:
+        written.append(overlay)
+    return written
+
+
+def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
+    """End-effector xy paths of every attempt from one initial state, without and with exploration."""
+    import matplotlib.pyplot as plt
+
+    seed = next(iter(results["seeds"]))
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.8), sharex=True, sharey=True)
+    for ax, arm in zip(axes, ("baseline", "sime")):
+        path = run / f"seed{seed}" / "round0" / arm / "collect.hdf5"
+        if not path.exists():
+            return None
+        episodes = [ep for ep in read_hdf5(path) if ep.initial_state_id == 0]
+        for ep in episodes:
+            xy = _eef_xy(ep)
+            ax.plot(xy[:, 0], xy[:, 1], color="tab:green" if ep.success else "tab:red", alpha=0.8)
+            ax.plot(*xy[0], "ko", ms=3)
+        ax.set(title=f"{arm}: {sum(e.success for e in episodes)}/{len(episodes)} succeed", xlabel="x (m)")
+    axes[0].set_ylabel("y (m)")
+    return _save(fig, run / "trajectories.png")
+
+
+def _eef_xy(ep) -> np.ndarray:
+    if "robot0_eef_pos" in ep.observations:
+        return ep.observations["robot0_eef_pos"][:, :2]
+    return ep.observations["obs"][:, :2]  # Meta-World: hand xyz leads the observation
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def write_report(run: str | Path) -> str:
+    """Rebuild ``report.json`` and the plots of a run folder; return the text table."""
+    run = Path(run)
+    results = json.loads((run / "results.json").read_text())
+    if "summary" not in results:
+        raise ValueError(f"{run} has no finished run (results.json has no summary yet)")
+    report = {"table": results["summary"]["table"], "diversity": diversity(results)}
+    (run / "report.json").write_text(json.dumps(report, indent=2))
+    plot_run(run)
+    return result_table(results)

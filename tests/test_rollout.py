@@ -1,0 +1,95 @@
+"""Batched multi-attempt rollouts and the improve loop, on real Meta-World (small)."""
+
+from functools import partial
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("metaworld")
+
+from sime import DiffusionPolicy, ExplorationSampler  # noqa: E402
+from sime.envs import make_env  # noqa: E402
+from sime.loop import ImproveConfig, run_improve, success_summary  # noqa: E402
+from sime.report import write_report  # noqa: E402
+from sime.rollout import Exploration, collect, exploring  # noqa: E402
+from sime.storage import EpisodeStore, read_hdf5  # noqa: E402
+
+ENV = partial(make_env, "reach-v3", max_episode_steps=24)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    torch.manual_seed(0)
+    p = DiffusionPolicy(obs_dim=39, action_dim=4, down_dims=(16, 32), step_embed_dim=16, horizon=8, n_action_steps=4)
+    p.fit_normalizers(torch.randn(200, 39), torch.rand(200, 4) * 2 - 1)
+    return p.eval()
+
+
+def test_collect_tags_attempts_and_resumes(policy, tmp_path):
+    store = EpisodeStore(tmp_path / "eps.hdf5")
+    episodes = collect(policy, ENV, num_states=3, attempts=2, seed=5, store=store, num_envs=2, progress=False,
+                       exploration=Exploration("modal", noise_scale=0.5), metadata={"round": 0})
+    assert [(e.initial_state_id, e.attempt) for e in episodes] == [(s, a) for s in range(3) for a in range(2)]
+    assert all(len(e) == 24 and e.actions.shape == (24, 4) for e in episodes)
+    assert episodes[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.5, "schedule": "annealed"}
+    # attempts of one state start identically; different states do not
+    first = [e.observations["obs"][0] for e in episodes]
+    assert np.array_equal(first[0], first[1]) and not np.array_equal(first[0], first[2])
+    again = collect(policy, ENV, num_states=3, attempts=2, seed=5, store=EpisodeStore(tmp_path / "eps.hdf5"), progress=False)
+    assert [np.array_equal(a.actions, b.actions) for a, b in zip(episodes, again)] == [True] * 6
+    assert len(read_hdf5(EpisodeStore(tmp_path / "eps.hdf5").consolidate())) == 6
+
+
+def test_vector_and_single_env_rollouts_see_the_same_initial_states(policy):
+    single = collect(policy, ENV, 2, 1, seed=9, num_envs=1, asynchronous=False, progress=False)
+    batched = collect(policy, ENV, 2, 1, seed=9, num_envs=2, progress=False)
+    for a, b in zip(single, batched):
+        assert np.array_equal(a.observations["obs"][0], b.observations["obs"][0])
+
+
+def test_exploring_restores_the_denoiser(policy):
+    model = policy.model
+    with exploring(policy, Exploration("modal"), torch.Generator()) as kwargs:
+        assert isinstance(policy.model, ExplorationSampler) and kwargs["eta"] == 0.0
+    assert policy.model is model
+    with exploring(policy, Exploration("ddim", eta=1.0), torch.Generator()) as kwargs:
+        assert kwargs == {"eta": 1.0, "action_noise_std": 0.0}
+    with pytest.raises(ValueError, match="'bogus'"):
+        Exploration("bogus")
+
+
+def test_improve_runs_end_to_end_and_resumes(tmp_path):
+    cfg = ImproveConfig(task="reach-v3", demos=2, collect_states=2, collect_attempts=2, eval_states=2, eval_attempts=2,
+                        train={"iterations": 20, "batch_size": 16}, max_episode_steps=20, num_envs=2,
+                        policy={"down_dims": [16, 32], "step_embed_dim": 16})
+    results = run_improve(cfg, tmp_path, progress=False)
+    rounds = results["seeds"]["0"]["rounds"]
+    assert set(rounds[1]) == {"baseline", "sime"} and rounds[0]["init"]["episodes"] == 4
+    assert [row["arm"] for row in results["summary"]["table"]] == ["init", "baseline", "sime"]
+    table = write_report(tmp_path)
+    assert "SIME" in table and (tmp_path / "diversity.png").exists() and (tmp_path / "trajectories.png").exists()
+    collected = read_hdf5(tmp_path / "seed0/round0/sime/collect.hdf5")
+    assert {e.metadata["arm"] for e in collected} == {"sime"} and collected[0].metadata["exploration"]["kind"] == "modal"
+    stamp = (tmp_path / "seed0/round1/sime/policy.pt").stat().st_mtime
+    assert run_improve(cfg, tmp_path, progress=False)["summary"] == results["summary"]
+    assert (tmp_path / "seed0/round1/sime/policy.pt").stat().st_mtime == stamp
+    with pytest.raises(ValueError, match="another config"):
+        run_improve(ImproveConfig(task="reach-v3", demos=3), tmp_path, progress=False)
+
+
+@pytest.mark.parametrize("bad,match", [({"demos": 0}, "demos"), ({"selection": "best"}, "'best'"),
+                                       ({"threshold": 2.0}, "threshold"), ({"policy": {"width": 3}}, "width")])
+def test_bad_config_fails_before_work(bad, match):
+    with pytest.raises(ValueError, match=match):
+        ImproveConfig(**bad)
+
+
+def test_success_summary_counts_states():
+    from sime import Episode
+
+    eps = [Episode({"o": np.zeros((1, 1))}, np.zeros((1, 1)), success=s, initial_state_id=i // 2, attempt=i % 2)
+           for i, s in enumerate([True, True, False, True, False, False])]
+    summary = success_summary(eps)
+    assert summary["per_state_successes"] == [2, 1, 0] and summary["success_rate"] == pytest.approx(0.5)
+    assert summary["all_success"] == pytest.approx(1 / 3) and summary["all_failure"] == pytest.approx(1 / 3)
