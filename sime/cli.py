@@ -91,11 +91,21 @@ def cmd_select(args: argparse.Namespace) -> None:
     from sime.loop import ImproveConfig, make_selector
     from sime.storage import read_env_args, read_hdf5, write_hdf5
 
+    from sime.value import mask_segments
+
     episodes = read_hdf5(args.episodes)
-    selector = make_selector(ImproveConfig(selection=args.selection, threshold=args.threshold), episodes)
-    kept = {id(ep) for ep in selector(episodes)}
-    indices = [i for i, ep in enumerate(episodes) if id(ep) in kept]
-    write_hdf5(args.out, episodes, read_env_args(args.episodes), masks={args.mask: indices})
+    demos = read_hdf5(args.demos) if args.demos else []
+    config = ImproveConfig(selection=args.selection, threshold=args.threshold, intra="iql" if args.intra == "iql" else "none",
+                           beta=args.beta)
+    chosen = make_selector(config, episodes, demos)(episodes)
+    if args.intra == "mask":
+        annotations = {tuple(map(int, k.split(":"))): v for k, v in json.loads(Path(args.mask_file).read_text()).items()}
+        chosen = mask_segments(annotations)(chosen)
+    # intra-demo selection returns weighted copies: match them back by (state, attempt)
+    by_key = {(ep.initial_state_id, ep.attempt): ep for ep in chosen}
+    out = [by_key.get((ep.initial_state_id, ep.attempt), ep) for ep in episodes]
+    indices = [i for i, ep in enumerate(episodes) if (ep.initial_state_id, ep.attempt) in by_key]
+    write_hdf5(args.out, out, read_env_args(args.episodes), masks={args.mask: indices})
     print(f"kept {len(indices)} of {len(episodes)} episodes as mask/{args.mask} in {args.out}")
 
 
@@ -151,6 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--selection", default="inter_demo", choices=["inter_demo", "successes", "random"])
     p.add_argument("--threshold", type=float, default=0.5, help="θ: keep successes of states with success rate < θ")
     p.add_argument("--mask", default="selected")
+    p.add_argument("--intra", default="none", choices=["none", "iql", "mask"], help="intra-demo selection")
+    p.add_argument("--demos", type=Path, help="demonstrations IQL also learns from (--intra iql)")
+    p.add_argument("--beta", type=float, default=3.0, help="β of w = exp((V_{t+H} - V_t)/β)")
+    p.add_argument("--mask-file", type=Path, help='JSON {"state:attempt": [[start, stop], ...]} of kept frames (--intra mask)')
     p.set_defaults(func=cmd_select)
 
     p = sub.add_parser("eval", help="success rate of a policy over states x attempts (no exploration)")

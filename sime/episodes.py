@@ -8,7 +8,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(eq=False)
 class Episode:
     """One rollout or demonstration, aligned as in robomimic: step t holds (o_t, a_t, r_t).
 

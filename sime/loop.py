@@ -24,6 +24,7 @@ from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, TrainConfig, 
 from sime.episodes import Episode
 from sime.rollout import Exploration, collect, make_vector_env, state_seeds
 from sime.storage import EpisodeStore, read_hdf5
+from sime.value import IQLConfig, iql_weights
 
 EVAL_SEED = 1_000_003  # evaluation states; collection rounds use 1000 + r
 SELECTIONS = ("inter_demo", "successes", "random")
@@ -45,6 +46,9 @@ class ImproveConfig:
     eval_attempts: int = 5
     selection: str = "inter_demo"
     threshold: float = 0.5
+    intra: str = "none"  # "iql": intra-demo weights w = exp((V_{t+H} − V_t)/β) on the selected data
+    iql: dict[str, Any] = dataclasses.field(default_factory=dict)
+    beta: float = 3.0
     exploration: Exploration = dataclasses.field(default_factory=lambda: Exploration("modal", noise_scale=0.1))
     baseline: Exploration = dataclasses.field(default_factory=Exploration)
     finetune: bool = False
@@ -69,6 +73,11 @@ class ImproveConfig:
             raise ValueError("seeds must name at least one training seed")
         if self.selection not in SELECTIONS:
             raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
+        if self.intra not in ("none", "iql"):
+            raise ValueError(f"intra must be 'none' or 'iql', got {self.intra!r}")
+        if self.beta <= 0:
+            raise ValueError(f"beta must be positive, got {self.beta!r}")
+        IQLConfig(**self.iql)  # fail now, not after hours of collection
         if not 0 <= self.threshold <= 1:
             raise ValueError(f"threshold must be in [0, 1], got {self.threshold!r}")
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
@@ -85,15 +94,21 @@ class ImproveConfig:
         return cls(**{**json.loads(Path(path).read_text()), **overrides})
 
 
-def make_selector(config: ImproveConfig, reference: Sequence[Episode]) -> selection.Selector:
-    """F: SR < θ inter-demo selection, all successes, or a random successes subset of the same size."""
+def make_selector(config: ImproveConfig, reference: Sequence[Episode], demos: Sequence[Episode] = ()) -> selection.Selector:
+    """F: SR < θ inter-demo selection, all successes, or a random successes subset of the same size;
+    then, with ``intra="iql"``, IQL segment weights fitted on ``demos`` ∪ the selection."""
     if config.selection == "inter_demo":
-        return selection.inter_demo(config.threshold)
-    if config.selection == "successes":
-        return selection.successes()
-    matched = len(selection.inter_demo(config.threshold)(reference))
-    kept = selection.successes()(reference)
-    return selection.compose(selection.successes(), selection.random_subset(min(matched, len(kept)), seed=0))
+        inter = selection.inter_demo(config.threshold)
+    elif config.selection == "successes":
+        inter = selection.successes()
+    else:
+        matched = len(selection.inter_demo(config.threshold)(reference))
+        kept = selection.successes()(reference)
+        inter = selection.compose(selection.successes(), selection.random_subset(min(matched, len(kept)), seed=0))
+    if config.intra == "none":
+        return inter
+    horizon = config.policy.get("horizon", DiffusionPolicyConfig.horizon)
+    return selection.compose(inter, iql_weights(demos, IQLConfig(**config.iql), horizon=horizon, beta=config.beta))
 
 
 def success_summary(episodes: Sequence[Episode]) -> dict[str, Any]:
@@ -222,7 +237,7 @@ class ImproveRun:
                     current[arm], Path(f"seed{seed}/round{r}/{arm}/collect.hdf5"),
                     cfg.collect_states, cfg.collect_attempts, exploration, 1000 + r, meta,
                 )
-                kept = make_selector(cfg, collected)(collected)
+                kept = make_selector(cfg, collected, demos)(collected)
                 selected[arm] += kept
                 current[arm] = self.policy(seed, r + 1, arm, demos + selected[arm], current[arm])
                 entry[arm] = {

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import time
 from typing import Any, Callable, Iterator, Literal
 
 import gymnasium as gym
@@ -110,6 +111,7 @@ def collect(
     metadata: dict[str, Any] | None = None,
     progress: bool = True,
     envs: gym.vector.VectorEnv | None = None,
+    timing: dict[str, float] | None = None,
 ) -> list[Episode]:
     """Roll ``policy`` out ``attempts`` times from each of ``num_states`` initial states.
 
@@ -119,6 +121,7 @@ def collect(
     again with the same store resumes a killed run. Returns the episodes of all states.
     ``envs`` reuses workers from :func:`make_vector_env` (with at least ``attempts``
     attempts) across calls, which saves their start-up (seconds per robosuite worker).
+    ``timing``, if given, receives the seconds spent in the policy and in the envs.
     """
     if num_states < 1 or attempts < 1 or num_envs < 1:
         raise ValueError(f"num_states, attempts and num_envs must be positive, got {num_states}, {attempts}, {num_envs}")
@@ -132,12 +135,18 @@ def collect(
         if owned:
             envs = make_vector_env(env_fn, min(num_envs, len(jobs)), attempts, asynchronous)
         generator = torch.Generator().manual_seed(seed)
+        threads = torch.get_num_threads()
+        # Worker processes simulate meanwhile; torch's spinning intra-op threads would fight them.
+        torch.set_num_threads(1)
         try:
             with exploring(policy, exploration, generator) as sampling:
                 agent = PolicyAgent(policy, envs.num_envs, generator=generator, **sampling)
                 runner = _BatchRunner(envs, agent, seeds, attempts, provenance, store, done)
                 finished = runner.run(jobs, progress)
+                if timing is not None:
+                    timing.update(policy_s=runner.policy_seconds, env_s=runner.env_seconds)
         finally:
+            torch.set_num_threads(threads)
             if owned:
                 envs.close()
     previous = [ep for ep in (store.episodes() if store is not None else []) if ep.initial_state_id < num_states]
@@ -155,6 +164,7 @@ class _BatchRunner:
         self.job = [-1] * n  # initial state each worker plays (−1: idle)
         self.attempt = [0] * n
         self.trace: list[list] = [[] for _ in range(n)]
+        self.policy_seconds = self.env_seconds = 0.0
 
     def run(self, jobs: list[int], progress: bool) -> list[Episode]:
         queue = list(jobs)
@@ -163,8 +173,12 @@ class _BatchRunner:
         n = self.envs.num_envs
         obs = self._reset(np.ones(n, bool), queue)
         while any(j >= 0 for j in self.job):
+            tick = time.perf_counter()
             actions = self.agent.act(obs)
+            tock = time.perf_counter()
             next_obs, rewards, terminated, truncated, infos = self.envs.step(actions)
+            self.policy_seconds += tock - tick
+            self.env_seconds += time.perf_counter() - tock
             ended = np.logical_or(terminated, truncated)
             for i in range(n):
                 if self.job[i] < 0:

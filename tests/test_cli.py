@@ -39,3 +39,21 @@ def test_select_writes_a_mask(tmp_path):
 def test_module_entry_point():
     out = subprocess.run([sys.executable, "-m", "sime.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "improve" in out.stdout
+
+
+def test_select_with_manual_mask(tmp_path):
+    import json
+
+    import numpy as np
+
+    from sime import Episode
+    from sime.storage import read_hdf5, write_hdf5
+
+    eps = [Episode({"o": np.zeros((6, 1))}, np.zeros((6, 1)), success=True, initial_state_id=i) for i in range(2)]
+    write_hdf5(tmp_path / "eps.hdf5", eps)
+    (tmp_path / "cuts.json").write_text(json.dumps({"1:0": [[0, 2], [4, 6]]}))
+    args = ["select", str(tmp_path / "eps.hdf5"), "-o", str(tmp_path / "sel.hdf5"), "--selection", "successes",
+            "--intra", "mask", "--mask-file", str(tmp_path / "cuts.json")]
+    assert main(args) == 0
+    back = read_hdf5(tmp_path / "sel.hdf5", filter_key="selected")
+    assert back[0].mask is None and back[1].mask.tolist() == [True, True, False, False, True, True]

@@ -1,0 +1,92 @@
+"""Speed of the reference diffusion policy on this CPU, default config vs the paper-sized U-Net.
+
+Reports parameter count; one denoiser forward at batch 1 and 50; one DDIM-20
+predict_action at batch 1 and 50 (inference mode); training iterations per second at
+batch 64; and predict_action with ExplorationSampler on vs off, timed interleaved in one
+run. Median of repeats. Torch threads: the default (2 on this machine) unless --threads.
+
+    python benchmarks/policy_speed.py [--threads N]   # writes results/policy_speed.json
+"""
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from sime import DiffusionPolicy, ExplorationSampler
+
+OUT = Path(__file__).parent / "results"
+CONFIGS = {"default": {}, "paper": {"down_dims": (256, 512, 1024)}}
+
+
+def timed(fn, repeats: int) -> float:
+    fn()
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - start)
+    return statistics.median(samples) * 1000
+
+
+def measure(name: str, overrides: dict, repeats: int) -> dict:
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(obs_dim=23, action_dim=7, **overrides)  # Can/Square low-dim sizes
+    policy.fit_normalizers(torch.randn(500, 23), torch.rand(500, 7) * 2 - 1)
+    row = {"config": name, "down_dims": list(policy.config.down_dims),
+           "params_M": sum(p.numel() for p in policy.model.parameters()) / 1e6}
+    policy.eval()
+    for batch in (1, 50):
+        obs = torch.zeros(batch, 2, 23)
+        cond = policy.encode(obs)
+        x = torch.zeros(batch, 16, 7)
+        with torch.inference_mode():
+            row[f"forward_b{batch}_ms"] = timed(lambda: policy.model(x, 50, global_cond=cond), repeats)
+        row[f"ddim20_b{batch}_ms"] = timed(lambda: policy.predict_action(obs), max(3, repeats // 4))
+    row["per_sample_b50_over_b1"] = row["ddim20_b50_ms"] / 50 / row["ddim20_b1_ms"]
+    # exploration overhead, interleaved so that load changes hit both alike
+    obs = torch.zeros(1, 2, 23)
+    wrapped = ExplorationSampler(policy.model, noise_scale=0.1)
+    off, on = [], []
+    for _ in range(max(5, repeats // 2)):
+        policy.model = wrapped.denoiser
+        off.append(timed(lambda: policy.predict_action(obs), 1))
+        policy.model = wrapped
+        on.append(timed(lambda: policy.predict_action(obs), 1))
+    policy.model = wrapped.denoiser
+    row["exploration_on_over_off"] = statistics.median(on) / statistics.median(off)
+    policy.train()
+    opt = torch.optim.AdamW(policy.parameters(), lr=3e-4)
+    o, a = torch.randn(64, 2, 23), torch.rand(64, 16, 7) * 2 - 1
+
+    def step():
+        loss = policy.compute_loss(o, a)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    row["train_it_per_s_b64"] = 1000 / timed(step, max(3, repeats // 2))
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--repeats", type=int, default=20)
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    rows = [measure(name, cfg, args.repeats) for name, cfg in CONFIGS.items()]
+    for r in rows:
+        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}))
+    OUT.mkdir(exist_ok=True)
+    meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "repeats": args.repeats, "obs_dim": 23, "action_dim": 7,
+            "horizon": 16, "n_obs_steps": 2}
+    (OUT / f"policy_speed_threads{torch.get_num_threads()}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
