@@ -124,9 +124,12 @@ def cmd_improve(args: argparse.Namespace) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> None:
-    from sime.report import write_report
+    from sime.report import comparison_table, write_report
 
-    print(write_report(args.run))
+    for run in args.run:
+        print(write_report(run), end="\n\n")
+    if len(args.run) > 1:
+        print(comparison_table(args.run))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -178,8 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("runs/improve"))
     p.set_defaults(func=cmd_improve)
 
-    p = sub.add_parser("report", help="rebuild the tables and plots of a run folder")
-    p.add_argument("run", type=Path)
+    p = sub.add_parser("report", help="rebuild the tables and plots of run folders; with several, compare them "
+                                      "(selection or ablation table)")
+    p.add_argument("run", type=Path, nargs="+")
     p.set_defaults(func=cmd_report)
     return parser
 

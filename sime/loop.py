@@ -35,7 +35,7 @@ ARMS = ("baseline", "sime")
 class ImproveConfig:
     """Everything a ``sime improve`` run depends on; saved as ``config.json`` in the run folder."""
 
-    task: str = "push-wall-v3"
+    task: str = "reach-v3"
     demos: int = 5
     demo_seed: int = 0
     rounds: int = 1
@@ -52,7 +52,7 @@ class ImproveConfig:
     exploration: Exploration = dataclasses.field(default_factory=lambda: Exploration("modal", noise_scale=0.1))
     baseline: Exploration = dataclasses.field(default_factory=Exploration)
     finetune: bool = False
-    train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(iterations=1000))
+    train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(iterations=1000, lr=1e-3))
     policy: dict[str, Any] = dataclasses.field(default_factory=dict)
     max_episode_steps: int | None = None
     num_envs: int = 8

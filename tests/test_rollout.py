@@ -11,7 +11,7 @@ pytest.importorskip("metaworld")
 from sime import DiffusionPolicy, ExplorationSampler  # noqa: E402
 from sime.envs import make_env  # noqa: E402
 from sime.loop import ImproveConfig, run_improve, success_summary  # noqa: E402
-from sime.report import write_report  # noqa: E402
+from sime.report import comparison_table, write_report  # noqa: E402
 from sime.rollout import Exploration, collect, exploring  # noqa: E402
 from sime.storage import EpisodeStore, read_hdf5  # noqa: E402
 
@@ -68,7 +68,9 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
     assert set(rounds[1]) == {"baseline", "sime"} and rounds[0]["init"]["episodes"] == 4
     assert [row["arm"] for row in results["summary"]["table"]] == ["init", "baseline", "sime"]
     table = write_report(tmp_path)
-    assert "SIME" in table and (tmp_path / "diversity.png").exists() and (tmp_path / "trajectories.png").exists()
+    assert "SIME" in table
+    comparison = comparison_table([tmp_path, tmp_path]).splitlines()
+    assert len(comparison) == 3 and "kind=modal" in comparison[1] and "inter_demo" in comparison[1] and (tmp_path / "diversity.png").exists() and (tmp_path / "trajectories.png").exists()
     collected = read_hdf5(tmp_path / "seed0/round0/sime/collect.hdf5")
     assert {e.metadata["arm"] for e in collected} == {"sime"} and collected[0].metadata["exploration"]["kind"] == "modal"
     stamp = (tmp_path / "seed0/round1/sime/policy.pt").stat().st_mtime
