@@ -136,7 +136,8 @@ class ImproveRun:
         self.config, self.out, self.progress = config, Path(out), progress
         self.out.mkdir(parents=True, exist_ok=True)
         saved = self.out / "config.json"
-        if saved.exists() and json.loads(saved.read_text()) != json.loads(json.dumps(config.to_dict())):
+        # Read back through ImproveConfig so that fields added since the run started take their defaults.
+        if saved.exists() and _as_json(ImproveConfig(**json.loads(saved.read_text()))) != _as_json(config):
             raise ValueError(f"{self.out} holds a run with another config; use a new folder or the same config")
         saved.write_text(json.dumps(config.to_dict(), indent=2))
         self.env_fn = env_fn or self._default_env_fn()
@@ -260,6 +261,10 @@ class ImproveRun:
         tmp = self.out / ".results.json.tmp"
         tmp.write_text(json.dumps(results, indent=2))
         tmp.replace(self.out / "results.json")
+
+
+def _as_json(config: ImproveConfig) -> Any:
+    return json.loads(json.dumps(config.to_dict()))
 
 
 def summarize(results: dict[str, Any]) -> dict[str, Any]:
