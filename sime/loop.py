@@ -172,10 +172,10 @@ class ImproveRun:
         path = self.out / f"seed{seed}" / f"round{round_}" / arm / "policy.pt"
         if path.exists() and torch.load(path, weights_only=False)["step"] >= self.config.train.iterations:
             return path
-        keys = tuple(data[0].obs_keys)
-        dataset = WindowDataset(data, self._policy_config(data).n_obs_steps, self._policy_config(data).horizon, keys)
+        config = self._policy_config(data)
+        dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys)
         torch.manual_seed(seed)
-        policy = DiffusionPolicy(self._policy_config(data))
+        policy = DiffusionPolicy(config)
         if init is not None and self.config.finetune:
             policy.load_state_dict(load_policy(init).state_dict())
         train(policy, dataset, dataclasses.replace(self.config.train, seed=seed), path, progress=self.progress)
