@@ -129,6 +129,8 @@ def collect(
     done = store.keys() if store is not None else set()
     jobs = [s for s in range(num_states) if not all((s, a) in done for a in range(attempts))]
     provenance = dict(metadata or {}, exploration=exploration.describe(), collection_seed=seed)
+    # What earlier runs stored; read now, before this run's episodes join the store.
+    previous = [ep for ep in store.episodes() if ep.initial_state_id < num_states] if store is not None and done else []
     finished: list[Episode] = []
     if jobs:
         owned = envs is None
@@ -149,7 +151,6 @@ def collect(
             torch.set_num_threads(threads)
             if owned:
                 envs.close()
-    previous = [ep for ep in (store.episodes() if store is not None else []) if ep.initial_state_id < num_states]
     by_key = {(ep.initial_state_id, ep.attempt): ep for ep in previous + finished}
     return [by_key[k] for k in sorted(by_key)]
 
