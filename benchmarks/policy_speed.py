@@ -1,9 +1,11 @@
-"""Speed of the reference diffusion policy on this CPU, default config vs the paper-sized U-Net.
+"""Speed of the reference diffusion policy on this CPU: default, 64-128-256 and paper-sized U-Nets.
 
 Reports parameter count; one denoiser forward at batch 1 and 50; one DDIM-20
-predict_action at batch 1 and 50 (inference mode); training iterations per second at
-batch 64; and predict_action with ExplorationSampler on vs off, timed interleaved in one
-run. Median of repeats. Torch threads: the default (2 on this machine) unless --threads.
+predict_action at batch 1, 8 (a batched rollout) and 50 (inference mode); training
+iterations per second at batch 64; and two on/off ratios timed interleaved in one run:
+predict_action with ExplorationSampler on vs off (batch 1), and the GEMM convolution
+(``sime.diffusion.unet.Conv1d.gemm``) on vs off (batch 8). Median of repeats. Torch
+threads: the default (2 on this machine) unless --threads.
 
     python benchmarks/policy_speed.py [--threads N]   # writes results/policy_speed.json
 """
@@ -17,9 +19,10 @@ from pathlib import Path
 import torch
 
 from sime import DiffusionPolicy, ExplorationSampler
+from sime.diffusion.unet import Conv1d
 
 OUT = Path(__file__).parent / "results"
-CONFIGS = {"default": {}, "paper": {"down_dims": (256, 512, 1024)}}
+CONFIGS = {"default": {}, "64-128-256": {"down_dims": (64, 128, 256)}, "paper": {"down_dims": (256, 512, 1024)}}
 
 
 def timed(fn, repeats: int) -> float:
@@ -32,6 +35,16 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(samples) * 1000
 
 
+def on_over_off(switch, fn, repeats: int) -> float:
+    """Median time with a feature on over off, interleaved so that load changes hit both alike."""
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(max(5, repeats // 2)):
+        for on in (False, True):
+            switch(on)
+            times[on].append(timed(fn, 1))
+    return statistics.median(times[True]) / statistics.median(times[False])
+
+
 def measure(name: str, overrides: dict, repeats: int) -> dict:
     torch.manual_seed(0)
     policy = DiffusionPolicy(obs_dim=23, action_dim=7, **overrides)  # Can/Square low-dim sizes
@@ -39,7 +52,7 @@ def measure(name: str, overrides: dict, repeats: int) -> dict:
     row = {"config": name, "down_dims": list(policy.config.down_dims),
            "params_M": sum(p.numel() for p in policy.model.parameters()) / 1e6}
     policy.eval()
-    for batch in (1, 50):
+    for batch in (1, 8, 50):
         obs = torch.zeros(batch, 2, 23)
         cond = policy.encode(obs)
         x = torch.zeros(batch, 16, 7)
@@ -47,17 +60,14 @@ def measure(name: str, overrides: dict, repeats: int) -> dict:
             row[f"forward_b{batch}_ms"] = timed(lambda: policy.model(x, 50, global_cond=cond), repeats)
         row[f"ddim20_b{batch}_ms"] = timed(lambda: policy.predict_action(obs), max(3, repeats // 4))
     row["per_sample_b50_over_b1"] = row["ddim20_b50_ms"] / 50 / row["ddim20_b1_ms"]
-    # exploration overhead, interleaved so that load changes hit both alike
-    obs = torch.zeros(1, 2, 23)
     wrapped = ExplorationSampler(policy.model, noise_scale=0.1)
-    off, on = [], []
-    for _ in range(max(5, repeats // 2)):
-        policy.model = wrapped.denoiser
-        off.append(timed(lambda: policy.predict_action(obs), 1))
-        policy.model = wrapped
-        on.append(timed(lambda: policy.predict_action(obs), 1))
-    policy.model = wrapped.denoiser
-    row["exploration_on_over_off"] = statistics.median(on) / statistics.median(off)
+    row["exploration_on_over_off"] = on_over_off(
+        lambda on: setattr(policy, "model", wrapped if on else wrapped.denoiser), lambda: policy.predict_action(torch.zeros(1, 2, 23)), repeats
+    )
+    row["gemm_conv_on_over_off_b8"] = on_over_off(
+        lambda on: setattr(Conv1d, "gemm", on), lambda: policy.predict_action(torch.zeros(8, 2, 23)), repeats
+    )
+    Conv1d.gemm, policy.model = True, wrapped.denoiser
     policy.train()
     opt = torch.optim.AdamW(policy.parameters(), lr=3e-4)
     o, a = torch.randn(64, 2, 23), torch.rand(64, 16, 7) * 2 - 1

@@ -138,8 +138,9 @@ def collect(
             envs = make_vector_env(env_fn, min(num_envs, len(jobs)), attempts, asynchronous)
         generator = torch.Generator().manual_seed(seed)
         threads = torch.get_num_threads()
-        # Worker processes simulate meanwhile; torch's spinning intra-op threads would fight them.
-        torch.set_num_threads(1)
+        if isinstance(envs, gym.vector.AsyncVectorEnv):
+            # Worker processes simulate meanwhile; torch's spinning intra-op threads would fight them.
+            torch.set_num_threads(1)
         try:
             with exploring(policy, exploration, generator) as sampling:
                 agent = PolicyAgent(policy, envs.num_envs, generator=generator, **sampling)

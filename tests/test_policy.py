@@ -1,9 +1,12 @@
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sime import DiffusionPolicy, ExplorationSampler
 from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
+from sime.diffusion.unet import Conv1d
 from sime.toy import nearest_mode, toy_obs, two_mode_episodes
 
 TOY = dict(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=8, down_dims=(64,), step_embed_dim=32)
@@ -60,3 +63,23 @@ def test_wrong_observation_shape_names_the_dimension():
         policy.predict_action(torch.zeros(2, 2, 2))
     with pytest.raises(ValueError, match="horizon"):
         DiffusionPolicy(**dict(TOY, n_action_steps=9))
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    batch=st.integers(1, 9),
+    channels=st.tuples(st.integers(1, 12), st.integers(1, 12)),
+    length=st.integers(1, 20),
+    kernel=st.sampled_from([1, 3, 5]),
+    seed=st.integers(0, 2**16),
+)
+def test_gemm_conv_equals_conv1d(batch, channels, length, kernel, seed):
+    torch.manual_seed(seed)
+    conv = Conv1d(*channels, kernel, padding=kernel // 2)
+    x = torch.randn(batch, channels[0], length)
+    with torch.no_grad():
+        fast = conv(x)
+        reference = torch.nn.functional.conv1d(x, conv.weight, conv.bias, padding=kernel // 2)
+    assert fast.shape == reference.shape
+    torch.testing.assert_close(fast, reference, atol=1e-5, rtol=1e-5)
+    assert conv(x).requires_grad  # with autograd on, nn.Conv1d's own path

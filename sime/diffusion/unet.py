@@ -6,6 +6,7 @@ import math
 from typing import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -22,12 +23,33 @@ class SinusoidalStepEmbedding(nn.Module):
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
+class Conv1d(nn.Conv1d):
+    """``nn.Conv1d`` (same parameters) that, without autograd, runs as one GEMM over unfolded windows.
+
+    On a CPU, at the batch sizes of batched rollouts (about 8), one GEMM beats the convolution
+    kernels by 1.2–1.5× (benchmarks/policy_speed.py, ``gemm_conv``); for training, whose backward
+    through ``unfold`` is slower, it keeps ``nn.Conv1d``'s path. Set ``Conv1d.gemm = False`` to
+    always use that path.
+    """
+
+    gemm: bool = True
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        plain = self.stride == (1,) and self.dilation == (1,) and self.groups == 1 and self.padding_mode == "zeros"
+        if not (self.gemm and plain) or torch.is_grad_enabled():
+            return super().forward(x)
+        k, pad = self.kernel_size[0], self.padding[0]
+        windows = F.pad(x.transpose(1, 2), (0, 0, pad, pad)).unfold(1, k, 1)  # (B, L, C_in, k)
+        out = F.linear(windows.reshape(x.shape[0], windows.shape[1], -1), self.weight.reshape(self.out_channels, -1), self.bias)
+        return out.transpose(1, 2)
+
+
 class Conv1dBlock(nn.Sequential):
     """Conv1d → GroupNorm → Mish."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, n_groups: int):
         super().__init__(
-            nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
+            Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(n_groups, out_channels),
             nn.Mish(),
         )
@@ -41,7 +63,7 @@ class ConditionalResidualBlock1D(nn.Module):
         self.block1 = Conv1dBlock(in_channels, out_channels, kernel_size, n_groups)
         self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size, n_groups)
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_channels))
-        self.residual = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+        self.residual = Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
@@ -61,7 +83,7 @@ class ConditionalUnet1D(nn.Module):
         self,
         action_dim: int,
         global_cond_dim: int,
-        down_dims: Sequence[int] = (64, 128, 256),
+        down_dims: Sequence[int] = (32, 64, 128),
         kernel_size: int = 5,
         n_groups: int = 8,
         step_embed_dim: int = 128,
@@ -95,7 +117,7 @@ class ConditionalUnet1D(nn.Module):
             for i, o in reversed(levels[1:])
         )
         self.final = nn.Sequential(
-            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], action_dim, 1)
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), Conv1d(down_dims[0], action_dim, 1)
         )
         self.global_cond_dim = global_cond_dim
         self.downsampling_factor = 2 ** (len(down_dims) - 1)
