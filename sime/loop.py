@@ -56,6 +56,7 @@ class ImproveConfig:
     policy: dict[str, Any] = dataclasses.field(default_factory=dict)
     max_episode_steps: int | None = None
     num_envs: int = 8
+    arms: tuple[str, ...] = ARMS  # ("sime",) for an ablation that shares its baseline arm with another run
 
     def __post_init__(self) -> None:
         if isinstance(self.exploration, dict):
@@ -65,6 +66,9 @@ class ImproveConfig:
         if isinstance(self.train, dict):
             self.train = TrainConfig(**self.train)
         self.seeds = tuple(self.seeds)
+        self.arms = tuple(self.arms)
+        if not self.arms or set(self.arms) - set(ARMS) or len(set(self.arms)) != len(self.arms):
+            raise ValueError(f"arms must be distinct names from {ARMS}, got {self.arms!r}")
         for name in ("demos", "rounds", "collect_states", "collect_attempts", "eval_states", "eval_attempts", "num_envs"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -228,11 +232,12 @@ class ImproveRun:
         cfg = self.config
         pi0 = self.policy(seed, 0, "init", demos, None)
         rounds = [{"init": self._evaluate(pi0, seed, 0, "init")}]
-        current = {arm: pi0 for arm in ARMS}
-        selected: dict[str, list[Episode]] = {arm: [] for arm in ARMS}
+        current = {arm: pi0 for arm in cfg.arms}
+        selected: dict[str, list[Episode]] = {arm: [] for arm in cfg.arms}
         for r in range(cfg.rounds):
             entry: dict[str, Any] = {}
-            for arm, exploration in (("baseline", cfg.baseline), ("sime", cfg.exploration)):
+            for arm in cfg.arms:
+                exploration = cfg.baseline if arm == "baseline" else cfg.exploration
                 meta = {"round": r, "arm": arm, "training_seed": seed}
                 collected = self.rollouts(
                     current[arm], Path(f"seed{seed}/round{r}/{arm}/collect.hdf5"),
@@ -273,7 +278,7 @@ def summarize(results: dict[str, Any]) -> dict[str, Any]:
     rounds = len(seeds[0]["rounds"])
     table = []
     for r in range(rounds):
-        arms = ["init"] if r == 0 else list(ARMS)
+        arms = ["init"] if r == 0 else list(results["config"].get("arms", ARMS))
         for arm in arms:
             rates = [s["rounds"][r][arm]["eval"]["success_rate"] if r else s["rounds"][0]["init"]["success_rate"] for s in seeds]
             table.append({"round": r, "arm": arm, "mean": float(np.mean(rates)), "std": float(np.std(rates)), "per_seed": rates})

@@ -10,6 +10,8 @@ import numpy as np
 
 from sime.storage import read_hdf5
 
+COLORS = {"baseline": "tab:blue", "sime": "tab:orange"}
+
 
 def result_table(results: dict[str, Any]) -> str:
     """The paper's table: π0 / baseline π_r / SIME π'_r, mean ± std over seeds, relative increment."""
@@ -52,10 +54,14 @@ def _relative(value: float, base: float) -> str:
     return f"{(value - base) / base * 100:+.0f}%" if base > 0 else f"{value - base:+.3f}"
 
 
+def _arms(results: dict[str, Any]) -> list[str]:
+    return list(results["config"].get("arms", ("baseline", "sime")))
+
+
 def diversity(results: dict[str, Any]) -> dict[str, Any]:
     """Per-state success histograms of the collected data, without and with exploration (round 0)."""
     out: dict[str, Any] = {}
-    for arm in ("baseline", "sime"):
+    for arm in _arms(results):
         counts = [c for s in results["seeds"].values() for c in s["rounds"][1][arm]["collected"]["per_state_successes"]]
         attempts = next(iter(results["seeds"].values()))["rounds"][1][arm]["collected"]["attempts"]
         hist = np.bincount(counts, minlength=attempts + 1).tolist()
@@ -82,21 +88,21 @@ def plot_run(run: str | Path) -> list[Path]:
     rows = results["summary"]["table"]
     fig, ax = plt.subplots(figsize=(5, 3.5))
     init = next(r for r in rows if r["arm"] == "init")
-    for arm, color in (("baseline", "tab:blue"), ("sime", "tab:orange")):
+    for arm in _arms(results):
         series = [init] + [r for r in rows if r["arm"] == arm]
         ax.errorbar([r["round"] for r in series], [r["mean"] for r in series], [r["std"] for r in series],
-                    marker="o", capsize=3, color=color, label=arm)
+                    marker="o", capsize=3, color=COLORS[arm], label=arm)
     ax.set(xlabel="round", ylabel="evaluation success rate", ylim=(0, 1), title=results["config"]["task"])
     ax.legend()
     written.append(_save(fig, run / "success_by_round.png"))
 
     div = diversity(results)
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    attempts = div["baseline"]["attempts"]
-    width = 0.4
-    for k, (arm, color) in enumerate((("baseline", "tab:blue"), ("sime", "tab:orange"))):
+    attempts = next(iter(div.values()))["attempts"]
+    width = 0.8 / len(div)
+    for k, arm in enumerate(div):
         hist = np.array(div[arm]["histogram"], float)
-        ax.bar(np.arange(attempts + 1) + (k - 0.5) * width, hist / hist.sum(), width, color=color,
+        ax.bar(np.arange(attempts + 1) + (k - (len(div) - 1) / 2) * width, hist / hist.sum(), width, color=COLORS[arm],
                label=f"{arm} (all-or-nothing {div[arm]['all_or_nothing']:.2f})")
     ax.set(xlabel=f"successes out of {attempts} attempts per initial state", ylabel="share of states",
            title="diversity of collected data (round 0)")
@@ -113,8 +119,9 @@ def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
     import matplotlib.pyplot as plt
 
     seed = next(iter(results["seeds"]))
-    fig, axes = plt.subplots(1, 2, figsize=(8, 3.8), sharex=True, sharey=True)
-    for ax, arm in zip(axes, ("baseline", "sime")):
+    arms = _arms(results)
+    fig, axes = plt.subplots(1, len(arms), figsize=(4 * len(arms), 3.8), sharex=True, sharey=True, squeeze=False)
+    for ax, arm in zip(axes[0], arms):
         path = run / f"seed{seed}" / "round0" / arm / "collect.hdf5"
         if not path.exists():
             return None
@@ -124,7 +131,7 @@ def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
             ax.plot(xy[:, 0], xy[:, 1], color="tab:green" if ep.success else "tab:red", alpha=0.8)
             ax.plot(*xy[0], "ko", ms=3)
         ax.set(title=f"{arm}: {sum(e.success for e in episodes)}/{len(episodes)} succeed", xlabel="x (m)")
-    axes[0].set_ylabel("y (m)")
+    axes[0, 0].set_ylabel("y (m)")
     return _save(fig, run / "trajectories.png")
 
 

@@ -1,5 +1,7 @@
 """Batched multi-attempt rollouts and the improve loop, on real Meta-World (small)."""
 
+import dataclasses
+import shutil
 from functools import partial
 
 import numpy as np
@@ -79,9 +81,24 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
     with pytest.raises(ValueError, match="another config"):
         run_improve(ImproveConfig(task="reach-v3", demos=3), tmp_path, progress=False)
 
+    # An ablation runs the SIME arm only and reuses the demos and π0 of the run it compares against.
+    ablation = tmp_path / "ablation"
+    for name in ("demos.hdf5", "seed0/round0/init/policy.pt", "seed0/round0/init/eval.hdf5"):
+        (ablation / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(tmp_path / name, ablation / name)
+    pi0_stamp = (ablation / "seed0/round0/init/policy.pt").stat().st_mtime
+    one_arm = dataclasses.replace(cfg, arms=("sime",), exploration=Exploration("modal", 0.1, "constant"))
+    ablated = run_improve(one_arm, ablation, progress=False)
+    assert [row["arm"] for row in ablated["summary"]["table"]] == ["init", "sime"]
+    assert ablated["summary"]["table"][0] == results["summary"]["table"][0]
+    assert (ablation / "seed0/round0/init/policy.pt").stat().st_mtime == pi0_stamp
+    assert not (ablation / "seed0/round0/baseline").exists()
+    assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
+
 
 @pytest.mark.parametrize("bad,match", [({"demos": 0}, "demos"), ({"selection": "best"}, "'best'"),
-                                       ({"threshold": 2.0}, "threshold"), ({"policy": {"width": 3}}, "width")])
+                                       ({"threshold": 2.0}, "threshold"), ({"policy": {"width": 3}}, "width"),
+                                       ({"arms": ("sime", "oracle")}, "oracle"), ({"arms": ()}, "arms")])
 def test_bad_config_fails_before_work(bad, match):
     with pytest.raises(ValueError, match=match):
         ImproveConfig(**bad)

@@ -1,0 +1,105 @@
+"""The paper's selection table and ablation table on Lift, as runs beside the first result.
+
+Each variant changes one thing of benchmarks/configs/first_result_lift.json and runs only
+the SIME arm (``arms=["sime"]``). It starts from the first result's run folder
+(runs/first_result_lift, made by benchmarks/first_result.py): the demos and π0 of each
+seed are copied from there, and so, for the selection variants, is the SIME arm's
+collection, because selection does not change what was collected. Everything else is
+collected, trained and evaluated anew, on the same evaluation states.
+
+    python benchmarks/first_result.py Lift      # once, if runs/first_result_lift is missing
+    python benchmarks/studies.py                # writes results/studies_lift/{selection,ablation}.{txt,json,png}
+"""
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from sime.loop import ImproveConfig, run_improve
+from sime.report import comparison_table, write_report
+
+HERE = Path(__file__).parent
+BASE = Path("runs/first_result_lift")
+OUT = HERE / "results" / "studies_lift"
+SELECTION = {"selection_successes": {"selection": "successes"}, "selection_random": {"selection": "random"}}
+ABLATION = {
+    "ablation_action": {"exploration": {"kind": "action", "action_std": 0.1}},
+    "ablation_ddim": {"exploration": {"kind": "ddim", "eta": 1.0}},
+    "ablation_constant": {"exploration": {"kind": "modal", "noise_scale": 0.1, "schedule": "constant"}},
+}
+
+
+def seed_from_base(run: Path, config: ImproveConfig, share_collection: bool) -> None:
+    """Copy what the variant shares with the base run, unless the variant already has it."""
+    shared = ["demos.hdf5"]
+    for seed in config.seeds:
+        shared += [f"seed{seed}/round0/init/policy.pt", f"seed{seed}/round0/init/eval.hdf5"]
+        if share_collection:
+            shared.append(f"seed{seed}/round0/sime/collect.hdf5")
+    for name in shared:
+        source, target = BASE / name, run / name
+        if not source.exists():
+            raise FileNotFoundError(f"{source} is missing: run benchmarks/first_result.py Lift first")
+        if not target.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target)
+
+
+def run_variants(variants: dict, share_collection: bool) -> list[Path]:
+    base = json.loads((HERE / "configs" / "first_result_lift.json").read_text())
+    runs = []
+    for name, overrides in variants.items():
+        config = ImproveConfig(**{**base, **overrides, "arms": ["sime"]})
+        run = Path("runs") / f"studies_lift_{name}"
+        seed_from_base(run, config, share_collection)
+        run_improve(config, run)
+        write_report(run)
+        runs.append(run)
+    return runs
+
+
+def write_table(name: str, runs: list[Path]) -> None:
+    table = comparison_table(runs)
+    print(table, flush=True)
+    (OUT / f"{name}.txt").write_text(table + "\n")
+    rows = []
+    for run in runs:
+        results = json.loads((run / "results.json").read_text())
+        sime = [r for r in results["summary"]["table"] if r["arm"] == "sime"][-1]
+        selected = [s["rounds"][1]["sime"]["selected"] for s in results["seeds"].values()]
+        rows.append({"run": run.name, "exploration": results["config"]["exploration"], "selection": results["config"]["selection"],
+                     "sime_mean": sime["mean"], "sime_std": sime["std"], "per_seed": sime["per_seed"], "selected_per_seed": selected})
+    (OUT / f"{name}.json").write_text(json.dumps(rows, indent=2))
+    plot(name, rows)
+
+
+def plot(name: str, rows: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    base = json.loads((BASE / "results.json").read_text())["summary"]["table"]
+    pi0 = next(r for r in base if r["arm"] == "init")
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    labels = [r["run"].removeprefix("studies_lift_").removeprefix("first_result_") for r in rows]
+    ax.bar(labels, [r["sime_mean"] for r in rows], yerr=[r["sime_std"] for r in rows], capsize=4, color="tab:orange")
+    ax.axhline(pi0["mean"], color="k", ls="--", label=f"pi0 {pi0['mean']:.3f}")
+    ax.set(ylabel="evaluation success rate", ylim=(0, 1), title=f"Lift, {name}: SIME arm after one round")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(OUT / f"{name}.png", dpi=120)
+    plt.close(fig)
+
+
+def main(which: list[str]) -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    if not which or "selection" in which:
+        write_table("selection", [BASE] + run_variants(SELECTION, share_collection=True))
+    if not which or "ablation" in which:
+        write_table("ablation", run_variants(ABLATION, share_collection=False) + [BASE])
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
