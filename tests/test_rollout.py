@@ -87,9 +87,15 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
         (ablation / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(tmp_path / name, ablation / name)
     pi0_stamp = (ablation / "seed0/round0/init/policy.pt").stat().st_mtime
-    one_arm = dataclasses.replace(cfg, arms=("sime",), exploration=Exploration("modal", 0.1, "constant"))
+    one_arm = dataclasses.replace(cfg, arms=("sime",), exploration=Exploration("modal", 0.1, "constant"), rounds=2)
     ablated = run_improve(one_arm, ablation, progress=False)
-    assert [row["arm"] for row in ablated["summary"]["table"]] == ["init", "sime"]
+    assert [(row["round"], row["arm"]) for row in ablated["summary"]["table"]] == [(0, "init"), (1, "sime"), (2, "sime")]
+    # Round 2 continues the arm: its own policy, new states, and all data selected so far.
+    later = read_hdf5(ablation / "seed0/round1/sime/collect.hdf5")
+    assert {e.metadata["round"] for e in later} == {1} and later[0].metadata["policy"] == "seed0/round1/sime/policy.pt"
+    assert later[0].metadata["collection_seed"] == 1001
+    entries = ablated["seeds"]["0"]["rounds"]
+    assert entries[2]["sime"]["training_episodes"] == entries[1]["sime"]["training_episodes"] + entries[2]["sime"]["selected"]
     assert ablated["summary"]["table"][0] == results["summary"]["table"][0]
     assert (ablation / "seed0/round0/init/policy.pt").stat().st_mtime == pi0_stamp
     assert not (ablation / "seed0/round0/baseline").exists()
