@@ -5,7 +5,8 @@ D'_r with exploration (SIME arm) from the same initial states, apply the same se
 F to both, train π_{r+1} on D_init ∪ F(D_0..D_r) and π'_{r+1} on D_init ∪ F(D'_0..D'_r)
 for the same number of iterations, and evaluate both on fixed held-out initial states.
 Every artifact (demos, checkpoints, episode stores, evaluations) lives under one folder;
-running again skips what is complete and resumes what is not.
+running again skips what is complete and resumes what is not. ``arms=("sime",)`` runs the
+SIME arm alone, for selection and ablation variants compared against one full run.
 """
 
 from __future__ import annotations
