@@ -32,14 +32,15 @@ def result_table(results: dict[str, Any]) -> str:
 def comparison_table(runs: list[str | Path]) -> str:
     """One row per run folder: the selection table (runs differing in ``selection``) or the
     ablation table (runs differing in ``exploration``), with each run's last-round arms."""
-    lines = [f"{'run':<24} {'exploration':<46} {'selection':<11} {'pi0':>13} {'baseline':>13} {'SIME':>13}"]
+    width = max([3] + [len(Path(run).name) for run in runs])
+    lines = [f"{'run':<{width}} {'exploration':<46} {'selection':<11} {'pi0':>13} {'baseline':>13} {'SIME':>13}"]
     for run in runs:
         results = json.loads((Path(run) / "results.json").read_text())
         cfg, rows = results["config"], results["summary"]["table"]
         last = max(r["round"] for r in rows)
         cell = {r["arm"]: f"{r['mean']:.3f}±{r['std']:.3f}" for r in rows if r["round"] in (0, last)}
         explore = ", ".join(f"{k}={v}" for k, v in _describe(cfg["exploration"]).items())
-        lines.append(f"{Path(run).name:<24} {explore:<46} {cfg['selection']:<11} {cell['init']:>13} "
+        lines.append(f"{Path(run).name:<{width}} {explore:<46} {cfg['selection']:<11} {cell['init']:>13} "
                      f"{cell.get('baseline', '-'):>13} {cell.get('sime', '-'):>13}")
     return "\n".join(lines)
 
