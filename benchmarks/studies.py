@@ -74,6 +74,14 @@ def write_table(name: str, runs: list[Path]) -> None:
     plot(name, rows)
 
 
+def label(table: str, row: dict) -> str:
+    if table == "selection":
+        return {"inter_demo": "SR < 0.5", "successes": "all successes", "random": "random, size-matched"}[row["selection"]]
+    explore = row["exploration"]
+    return {"modal": f"modal σ={explore.get('noise_scale')} {explore.get('schedule')}", "action": f"action std={explore.get('action_std')}",
+            "ddim": f"DDIM η={explore.get('eta')}"}[explore["kind"]]
+
+
 def plot(name: str, rows: list[dict]) -> None:
     import matplotlib
 
@@ -83,10 +91,12 @@ def plot(name: str, rows: list[dict]) -> None:
     base = json.loads((BASE / "results.json").read_text())["summary"]["table"]
     pi0 = next(r for r in base if r["arm"] == "init")
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    labels = [r["run"].removeprefix("studies_lift_").removeprefix("first_result_") for r in rows]
+    labels = [label(name, r) for r in rows]
     ax.bar(labels, [r["sime_mean"] for r in rows], yerr=[r["sime_std"] for r in rows], capsize=4, color="tab:orange")
+    for x, r in enumerate(rows):
+        ax.plot([x] * len(r["per_seed"]), r["per_seed"], "k.", ms=6)
     ax.axhline(pi0["mean"], color="k", ls="--", label=f"pi0 {pi0['mean']:.3f}")
-    ax.set(ylabel="evaluation success rate", ylim=(0, 1), title=f"Lift, {name}: SIME arm after one round")
+    ax.set(ylabel="evaluation success rate", ylim=(0, 1), title=f"Lift, {name}: SIME arm after one round (dots: seeds)")
     ax.legend()
     fig.tight_layout()
     fig.savefig(OUT / f"{name}.png", dpi=120)
