@@ -7,7 +7,7 @@ predict_action with ExplorationSampler on vs off (batch 1), and the GEMM convolu
 (``sime.diffusion.unet.Conv1d.gemm``) on vs off (batch 8). Median of repeats. Torch
 threads: the default (2 on this machine) unless --threads.
 
-    python benchmarks/policy_speed.py [--threads N]   # writes results/policy_speed.json
+    python benchmarks/policy_speed.py [--threads N] [--configs default paper ...]   # writes results/policy_speed_threadsN.json
 """
 
 import argparse
@@ -86,12 +86,14 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--configs", nargs="+", choices=sorted(CONFIGS), default=list(CONFIGS))
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    rows = [measure(name, cfg, args.repeats) for name, cfg in CONFIGS.items()]
-    for r in rows:
-        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}))
+    rows = []
+    for name in args.configs:
+        rows.append(measure(name, CONFIGS[name], args.repeats))
+        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in rows[-1].items()}), flush=True)
     OUT.mkdir(exist_ok=True)
     meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "repeats": args.repeats, "obs_dim": 23, "action_dim": 7,
             "horizon": 16, "n_obs_steps": 2}

@@ -78,7 +78,7 @@ def label(table: str, row: dict) -> str:
     if table == "selection":
         return {"inter_demo": "SR < 0.5", "successes": "all successes", "random": "random, size-matched"}[row["selection"]]
     explore = row["exploration"]
-    return {"modal": f"modal σ={explore.get('noise_scale')} {explore.get('schedule')}", "action": f"action std={explore.get('action_std')}",
+    return {"modal": f"modal σ={explore.get('noise_scale')}\n{explore.get('schedule')}", "action": f"action std={explore.get('action_std')}",
             "ddim": f"DDIM η={explore.get('eta')}"}[explore["kind"]]
 
 
