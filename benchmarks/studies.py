@@ -8,7 +8,8 @@ collection, because selection does not change what was collected. Everything els
 collected, trained and evaluated anew, on the same evaluation states.
 
     python benchmarks/first_result.py Lift      # once, if runs/first_result_lift is missing
-    python benchmarks/studies.py                # writes results/studies_lift/{selection,ablation}.{txt,json,png}
+    python benchmarks/studies.py [selection|ablation]   # writes results/studies_lift/{selection,ablation}.{txt,json,png}
+                                                        # and each variant's config/results/report JSON
 """
 
 import json
@@ -55,6 +56,9 @@ def run_variants(variants: dict, share_collection: bool) -> list[Path]:
         seed_from_base(run, config, share_collection)
         run_improve(config, run)
         write_report(run)
+        (OUT / run.name).mkdir(parents=True, exist_ok=True)
+        for artifact in ("config.json", "results.json", "report.json"):
+            shutil.copy(run / artifact, OUT / run.name / artifact)
         runs.append(run)
     return runs
 
