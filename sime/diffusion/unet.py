@@ -40,8 +40,8 @@ class Conv1d(nn.Conv1d):
             return super().forward(x)
         k, pad = self.kernel_size[0], self.padding[0]
         windows = F.pad(x.transpose(1, 2), (0, 0, pad, pad)).unfold(1, k, 1)  # (B, L, C_in, k)
-        out = F.linear(windows.reshape(x.shape[0], windows.shape[1], -1), self.weight.reshape(self.out_channels, -1), self.bias)
-        return out.transpose(1, 2)
+        columns = windows.reshape(x.shape[0], windows.shape[1], -1)  # (B, L, C_in·k), the order of weight's (C_in, k)
+        return F.linear(columns, self.weight.reshape(self.out_channels, -1), self.bias).transpose(1, 2)
 
 
 class Conv1dBlock(nn.Sequential):
