@@ -1,10 +1,12 @@
 """Speed of the reference diffusion policy on this CPU: default, 64-128-256 and paper-sized U-Nets.
 
-Reports parameter count; one denoiser forward at batch 1 and 50; one DDIM-20
+Reports parameter count; one denoiser forward at batch 1, 8 and 50; one DDIM-20
 predict_action at batch 1, 8 (a batched rollout) and 50 (inference mode); training
-iterations per second at batch 64; and two on/off ratios timed interleaved in one run:
-predict_action with ExplorationSampler on vs off (batch 1), and the GEMM convolution
-(``sime.diffusion.unet.Conv1d.gemm``) on vs off (batch 8). Median of repeats. Torch
+iterations per second at batch 64; and three on/off ratios, each timed interleaved:
+predict_action with ExplorationSampler on vs off (batch 1), the GEMM convolution
+(``sime.diffusion.unet.Conv1d.gemm``) on vs off (batch 8), and the Mish formula
+(``sime.diffusion.unet.Mish``) on vs off (batch 50). Median of repeats; the three
+predict_action batch sizes are timed in turns, so their ratio sees the same load. Torch
 threads: the default (2 on this machine) unless --threads.
 
     python benchmarks/policy_speed.py [--threads N] [--configs default paper ...]   # writes results/policy_speed_threadsN.json
@@ -19,9 +21,10 @@ from pathlib import Path
 import torch
 
 from sime import DiffusionPolicy, ExplorationSampler
-from sime.diffusion.unet import Conv1d
+from sime.diffusion.unet import Conv1d, Mish
 
 OUT = Path(__file__).parent / "results"
+BATCHES = (1, 8, 50)
 CONFIGS = {"default": {}, "64-128-256": {"down_dims": (64, 128, 256)}, "paper": {"down_dims": (256, 512, 1024)}}
 
 
@@ -35,14 +38,23 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(samples) * 1000
 
 
-def on_over_off(switch, fn, repeats: int) -> float:
-    """Median time with a feature on over off, interleaved so that load changes hit both alike."""
-    times: dict[bool, list[float]] = {True: [], False: []}
-    for _ in range(max(5, repeats // 2)):
-        for on in (False, True):
-            switch(on)
-            times[on].append(timed(fn, 1))
-    return statistics.median(times[True]) / statistics.median(times[False])
+def interleaved(calls: dict, repeats: int) -> dict:
+    """Median ms of each call, timed in turns so that load changes hit all of them alike."""
+    times = {name: [] for name in calls}
+    for call in calls.values():
+        call()
+    for _ in range(repeats):
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call()
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(t) * 1000 for name, t in times.items()}
+
+
+def on_over_off(switch, fn, pairs: int) -> float:
+    """Median time with a feature on over off, timed in turns."""
+    t = interleaved({on: lambda on=on: (switch(on), fn()) for on in (False, True)}, max(5, pairs))
+    return t[True] / t[False]
 
 
 def measure(name: str, overrides: dict, repeats: int) -> dict:
@@ -52,21 +64,25 @@ def measure(name: str, overrides: dict, repeats: int) -> dict:
     row = {"config": name, "down_dims": list(policy.config.down_dims),
            "params_M": sum(p.numel() for p in policy.model.parameters()) / 1e6}
     policy.eval()
-    for batch in (1, 8, 50):
-        obs = torch.zeros(batch, 2, 23)
-        cond = policy.encode(obs)
+    obs = {batch: torch.zeros(batch, 2, 23) for batch in BATCHES}
+    for batch in BATCHES:
+        cond = policy.encode(obs[batch])
         x = torch.zeros(batch, 16, 7)
         with torch.inference_mode():
             row[f"forward_b{batch}_ms"] = timed(lambda: policy.model(x, 50, global_cond=cond), repeats)
-        row[f"ddim20_b{batch}_ms"] = timed(lambda: policy.predict_action(obs), max(3, repeats // 4))
+    calls = {batch: lambda batch=batch: policy.predict_action(obs[batch]) for batch in BATCHES}
+    ddim = interleaved(calls, max(3, repeats // 4))
+    row.update({f"ddim20_b{batch}_ms": ms for batch, ms in ddim.items()})
     row["per_sample_b50_over_b1"] = row["ddim20_b50_ms"] / 50 / row["ddim20_b1_ms"]
     wrapped = ExplorationSampler(policy.model, noise_scale=0.1)
-    row["exploration_on_over_off"] = on_over_off(
-        lambda on: setattr(policy, "model", wrapped if on else wrapped.denoiser), lambda: policy.predict_action(torch.zeros(1, 2, 23)), repeats
-    )
-    row["gemm_conv_on_over_off_b8"] = on_over_off(
-        lambda on: setattr(Conv1d, "gemm", on), lambda: policy.predict_action(torch.zeros(8, 2, 23)), repeats
-    )
+    formula_from = Mish.min_formula_numel
+    switches = {
+        "exploration_on_over_off": (lambda on: setattr(policy, "model", wrapped if on else wrapped.denoiser), 1, 2 * repeats),
+        "gemm_conv_on_over_off_b8": (lambda on: setattr(Conv1d, "gemm", on), 8, repeats // 2),
+        "mish_formula_on_over_off_b50": (lambda on: setattr(Mish, "min_formula_numel", formula_from if on else 2**62), 50, repeats // 4),
+    }
+    for key, (switch, batch, n) in switches.items():
+        row[key] = on_over_off(switch, calls[batch], n)
     Conv1d.gemm, policy.model = True, wrapped.denoiser
     policy.train()
     opt = torch.optim.AdamW(policy.parameters(), lr=3e-4)

@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from sime import DiffusionPolicy, ExplorationSampler
 from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
-from sime.diffusion.unet import Conv1d
+from sime.diffusion.unet import Conv1d, Mish
 from sime.toy import nearest_mode, toy_obs, two_mode_episodes
 
 TOY = dict(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=8, down_dims=(64,), step_embed_dim=32)
@@ -83,3 +83,33 @@ def test_gemm_conv_equals_conv1d(batch, channels, length, kernel, seed):
     assert fast.shape == reference.shape
     torch.testing.assert_close(fast, reference, atol=1e-5, rtol=1e-5)
     assert conv(x).requires_grad  # with autograd on, nn.Conv1d's own path
+
+
+def test_gemm_conv_follows_weight_updates():
+    """The reordered weight it caches must follow an optimizer step, a load and a swapped tensor."""
+    torch.manual_seed(0)
+    conv, x = Conv1d(6, 4, 5, padding=2), torch.randn(3, 6, 10)
+
+    def check():
+        with torch.inference_mode():
+            torch.testing.assert_close(conv(x), torch.nn.functional.conv1d(x, conv.weight, conv.bias, padding=2))
+
+    check()
+    conv(x).sum().backward()
+    torch.optim.SGD(conv.parameters(), lr=0.5).step()
+    check()
+    conv.load_state_dict(Conv1d(6, 4, 5, padding=2).state_dict())
+    check()
+    conv.weight.data = torch.randn(4, 6, 5)
+    check()
+
+
+@settings(max_examples=30, deadline=None)
+@given(scale=st.floats(0.1, 200.0), seed=st.integers(0, 2**16))
+def test_mish_formula_equals_torch_mish(scale, seed):
+    x = torch.randn(Mish.min_formula_numel, generator=torch.Generator().manual_seed(seed)) * scale
+    with torch.no_grad():
+        fast = Mish()(x)
+    reference = torch.nn.functional.mish(x.double())
+    assert torch.isfinite(fast).all()
+    torch.testing.assert_close(fast.double(), reference, atol=1e-6, rtol=1e-5)

@@ -33,15 +33,46 @@ class Conv1d(nn.Conv1d):
     """
 
     gemm: bool = True
+    _columns_cache: tuple | None = None  # (weight, (version, data pointer), weight as columns)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         plain = self.stride == (1,) and self.dilation == (1,) and self.groups == 1 and self.padding_mode == "zeros"
         if not (self.gemm and plain) or torch.is_grad_enabled():
             return super().forward(x)
         k, pad = self.kernel_size[0], self.padding[0]
-        windows = F.pad(x.transpose(1, 2), (0, 0, pad, pad)).unfold(1, k, 1)  # (B, L, C_in, k)
-        columns = windows.reshape(x.shape[0], windows.shape[1], -1)  # (B, L, C_in·k), the order of weight's (C_in, k)
-        return F.linear(columns, self.weight.reshape(self.out_channels, -1), self.bias).transpose(1, 2)
+        windows = F.pad(x.transpose(1, 2), (0, 0, pad, pad)).unfold(1, k, 1).transpose(2, 3)  # (B, L, k, C_in)
+        # In (k, C_in) order the copy moves runs of C_in floats: 3–7× faster than weight's own (C_in, k) order.
+        # Without .contiguous() the reshape is a view with overlapping rows, which F.linear runs as slow per-row bmm.
+        columns = windows.reshape(x.shape[0], windows.shape[1], -1).contiguous()
+        return F.linear(columns, self._columns_weight(), self.bias).transpose(1, 2)
+
+    def _columns_weight(self) -> torch.Tensor:
+        """``weight`` as (C_out, k·C_in), copied again only when the weight is replaced or changed in place."""
+        weight = self.weight
+        stamp = (weight._version, weight.data_ptr())
+        cached = self._columns_cache
+        if cached is None or cached[0] is not weight or cached[1] != stamp:
+            columns = weight.detach().transpose(1, 2).reshape(self.out_channels, -1)
+            cached = self._columns_cache = (weight, stamp, columns)
+        return cached[2]
+
+
+class Mish(nn.Mish):
+    """``nn.Mish`` that, without autograd, computes large inputs with a formula 2.5–3.5× faster on a CPU.
+
+    x·tanh(softplus x) = x·n/(n + 2) with n = eˣ(eˣ + 2). Torch's CPU Mish kernel costs about 6 ns an
+    element here, the formula's seven elementwise ops about 1.5 ns plus 25 µs of dispatch; the two cross
+    between 4 k and 8 k elements.
+    """
+
+    min_formula_numel: int = 8192
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() or x.numel() < self.min_formula_numel:
+            return F.mish(x)
+        e = x.clamp(max=20).exp_()  # above 20, n/(n + 2) is 1 in float32; the clamp keeps n finite
+        n = (e + 2).mul_(e)
+        return n.div_(n + 2).mul_(x)
 
 
 class Conv1dBlock(nn.Sequential):
@@ -51,7 +82,7 @@ class Conv1dBlock(nn.Sequential):
         super().__init__(
             Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
             nn.GroupNorm(n_groups, out_channels),
-            nn.Mish(),
+            Mish(),
         )
 
 
@@ -62,7 +93,7 @@ class ConditionalResidualBlock1D(nn.Module):
         super().__init__()
         self.block1 = Conv1dBlock(in_channels, out_channels, kernel_size, n_groups)
         self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size, n_groups)
-        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_channels))
+        self.film = nn.Sequential(Mish(), nn.Linear(cond_dim, 2 * out_channels))
         self.residual = Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
@@ -97,7 +128,7 @@ class ConditionalUnet1D(nn.Module):
         self.step_encoder = nn.Sequential(
             SinusoidalStepEmbedding(step_embed_dim),
             nn.Linear(step_embed_dim, 4 * step_embed_dim),
-            nn.Mish(),
+            Mish(),
             nn.Linear(4 * step_embed_dim, step_embed_dim),
         )
         cond_dim = step_embed_dim + global_cond_dim
