@@ -9,7 +9,10 @@ predict_action with ExplorationSampler on vs off (batch 1), the GEMM convolution
 predict_action batch sizes are timed in turns, so their ratio sees the same load. Torch
 threads: the default (2 on this machine) unless --threads.
 
-    python benchmarks/policy_speed.py [--threads N] [--configs default paper ...]   # writes results/policy_speed_threadsN.json
+    python benchmarks/policy_speed.py [--threads N] [--runs R] [--configs default paper ...] [--out FILE]
+
+writes results/policy_speed_threadsN.json unless --out; with --runs, a "spread" of
+median/min/max over runs per config.
 """
 
 import argparse
@@ -25,6 +28,8 @@ from sime.diffusion.unet import Conv1d, Mish
 
 OUT = Path(__file__).parent / "results"
 BATCHES = (1, 8, 50)
+HEADLINE = ("ddim20_b1_ms", "ddim20_b8_ms", "ddim20_b50_ms", "per_sample_b50_over_b1", "exploration_on_over_off",
+            "gemm_conv_on_over_off_b8", "mish_formula_on_over_off_b50", "train_it_per_s_b64")
 CONFIGS = {"default": {}, "64-128-256": {"down_dims": (64, 128, 256)}, "paper": {"down_dims": (256, 512, 1024)}}
 
 
@@ -103,17 +108,32 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--configs", nargs="+", choices=sorted(CONFIGS), default=list(CONFIGS))
+    parser.add_argument("--runs", type=int, default=1, help="measure each config this many times, for the spread")
+    parser.add_argument("--out", type=Path, default=None, help="default: results/policy_speed_threadsN.json")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = []
     for name in args.configs:
-        rows.append(measure(name, CONFIGS[name], args.repeats))
-        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in rows[-1].items()}), flush=True)
-    OUT.mkdir(exist_ok=True)
+        for run in range(args.runs):
+            rows.append({**measure(name, CONFIGS[name], args.repeats), "run": run})
+            print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in rows[-1].items()}), flush=True)
+    out = args.out or OUT / f"policy_speed_threads{torch.get_num_threads()}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "repeats": args.repeats, "obs_dim": 23, "action_dim": 7,
             "horizon": 16, "n_obs_steps": 2}
-    (OUT / f"policy_speed_threads{torch.get_num_threads()}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    out.write_text(json.dumps({"meta": meta, "spread": spread(rows), "rows": rows}, indent=2))
+    print(json.dumps(spread(rows), indent=1))
+
+
+def spread(rows: list[dict]) -> dict:
+    """Median, min and max over runs of the headline numbers, per config."""
+    table = {}
+    for name in dict.fromkeys(row["config"] for row in rows):
+        runs = [row for row in rows if row["config"] == name]
+        table[name] = {key: {"median": statistics.median(r[key] for r in runs), "min": min(r[key] for r in runs),
+                             "max": max(r[key] for r in runs)} for key in HEADLINE}
+    return table
 
 
 if __name__ == "__main__":

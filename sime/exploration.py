@@ -8,7 +8,7 @@ from typing import Any, Iterator, Sequence
 import torch
 from torch import nn
 
-from sime.schedule import ScheduleSpec, resolve_schedule
+from sime.schedule import AnnealingSchedule, ScheduleSpec, resolve_schedule
 
 
 class ExplorationSampler(nn.Module):
@@ -113,15 +113,18 @@ class ExplorationSampler(nn.Module):
         scale = self._noise_scale.to(cond.device, cond.dtype)
         if scale.ndim == 1 and scale.shape[0] != cond.shape[-1]:
             raise ValueError(f"noise_scale has {scale.shape[0]} entries but the conditioning has dim {cond.shape[-1]}")
+        noise = torch.randn(cond.shape, generator=self.generator, dtype=cond.dtype, device=cond.device)
+        if isinstance(timestep, int) and isinstance(self.schedule, AnnealingSchedule):
+            # DDIM loops pass one Python int a call: γ for the whole batch without tensor ops, a third of the cost.
+            gamma = self.schedule.at(timestep / self.num_train_timesteps)  # λ = k / K
+            return cond + gamma * scale * noise  # z = ψ(o) + γ(k)·n (paper, Eq. for z_t^k)
         t = torch.as_tensor(timestep, device=cond.device).to(cond.dtype).reshape(-1)
         if t.numel() not in (1, cond.shape[0]):
             raise ValueError(f"timestep has {t.numel()} entries for a batch of {cond.shape[0]}")
         # λ = k / K (paper, Preliminary: k counts down from K).
         lam = t / self.num_train_timesteps
         gamma = self.schedule(lam).to(cond.device, cond.dtype).reshape(-1, *([1] * (cond.ndim - 1)))
-        # n ~ N(0, σ²I): unit noise times σ, drawn per call and per sample (paper, Eq. for n).
-        noise = torch.randn(cond.shape, generator=self.generator, dtype=cond.dtype, device=cond.device)
-        # z = ψ(o) + γ(k)·n (paper, Eq. for z_t^k).
+        # z = ψ(o) + γ(k)·n with n ~ N(0, σ²I) drawn per call and per sample (paper, Eqs. for n and z_t^k).
         return cond + gamma * scale * noise
 
     def state_dict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:  # type: ignore[override]

@@ -67,6 +67,16 @@ class AnnealingSchedule:
         gamma = torch.where(lam <= k1, 1.0, torch.where(lam >= k2, 0.0, middle))  # Eq. γ(k), outer branches
         return gamma.to(out_dtype)
 
+    def at(self, lam: float) -> float:
+        """γ(λ) for one Python float, without tensor ops (the sampler's call once per denoising step)."""
+        if self.direction == "reversed":
+            lam = 1.0 - lam
+        if lam <= self.kappa1:
+            return 1.0  # Eq. γ(k), outer branches
+        if lam >= self.kappa2:
+            return 0.0
+        return (self.kappa2 - lam) / (self.kappa2 - self.kappa1)  # Eq. γ(k), middle branch
+
     def __repr__(self) -> str:
         return f"AnnealingSchedule(kappa1={self.kappa1}, kappa2={self.kappa2}, direction={self.direction!r})"
 
@@ -80,7 +90,7 @@ def resolve_schedule(spec: ScheduleSpec) -> Schedule:
     """Turn a schedule name, an :class:`AnnealingSchedule` or any callable λ ↦ γ into a callable.
 
     Names: ``"annealed"`` (default forward schedule), ``"reversed"`` (CADS direction),
-    ``"constant"`` (no annealing).
+    ``"constant"`` (no annealing: γ ≡ 1, as an :class:`AnnealingSchedule` with κ1 = κ2 = 1).
     """
     if isinstance(spec, str):
         if spec == "annealed":
@@ -88,7 +98,7 @@ def resolve_schedule(spec: ScheduleSpec) -> Schedule:
         if spec == "reversed":
             return AnnealingSchedule(direction="reversed")
         if spec == "constant":
-            return constant_schedule
+            return AnnealingSchedule(1.0, 1.0)  # γ ≡ 1 on [0, 1], and the sampler's tensor-free path
         raise ValueError(f"unknown schedule name {spec!r}; expected one of {SCHEDULE_NAMES}")
     if callable(spec):
         return spec

@@ -57,6 +57,17 @@ def test_per_sample_timesteps_get_their_own_gamma():
     assert delta[2].abs().max() > 0
 
 
+@pytest.mark.parametrize("schedule", ["annealed", "reversed", "constant", lambda lam: torch.cos(lam)])
+def test_int_timestep_equals_tensor_timestep(schedule):
+    z = torch.randn(5, 8, generator=gen(1))
+    by_int, by_tensor = (
+        ExplorationSampler(Recorder(), noise_scale=0.7, schedule=schedule, generator=gen()).perturb(z, t)
+        for t in (35, torch.tensor([35]))
+    )
+    torch.testing.assert_close(by_int, by_tensor)
+    assert not torch.equal(by_int, z)
+
+
 def test_noise_is_fresh_per_call_and_per_sample():
     model = ExplorationSampler(Recorder(), noise_scale=1.0, generator=gen())
     z = torch.zeros(2, 8)

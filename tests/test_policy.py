@@ -102,6 +102,11 @@ def test_gemm_conv_follows_weight_updates():
     check()
     conv.weight.data = torch.randn(4, 6, 5)
     check()
+    with torch.inference_mode():  # parameters made here are inference tensors, without a version counter
+        conv = Conv1d(6, 4, 5, padding=2)
+        check()
+        conv.weight.mul_(2)
+        check()
 
 
 @settings(max_examples=30, deadline=None)

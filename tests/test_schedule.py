@@ -56,6 +56,12 @@ def test_tensor_equals_elementwise_scalar(k, lams):
     assert torch.equal(batch, torch.stack([s(torch.tensor(x)) for x in lams]))
 
 
+@given(knots(), unit, st.sampled_from(["forward", "reversed"]))
+def test_scalar_path_equals_tensor_path(k, lam, direction):
+    s = AnnealingSchedule(*k, direction=direction)
+    assert s.at(lam) == float(s(torch.tensor(lam, dtype=torch.float64)))
+
+
 @given(knots(), unit)
 def test_reversed_is_forward_at_one_minus_lambda(k, lam):
     forward = AnnealingSchedule(*k)
@@ -89,6 +95,7 @@ def test_named_schedules():
     assert torch.allclose(resolve_schedule("annealed")(lam), 1 - lam)
     assert torch.allclose(resolve_schedule("reversed")(lam), lam)
     assert torch.equal(resolve_schedule("constant")(lam), torch.ones(3))
+    assert resolve_schedule("constant").at(0.0) == resolve_schedule("constant").at(1.0) == 1.0
     assert resolve_schedule(constant_schedule) is constant_schedule
     with pytest.raises(ValueError, match="'cosine'"):
         resolve_schedule("cosine")

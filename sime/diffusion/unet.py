@@ -49,12 +49,18 @@ class Conv1d(nn.Conv1d):
     def _columns_weight(self) -> torch.Tensor:
         """``weight`` as (C_out, k·C_in), copied again only when the weight is replaced or changed in place."""
         weight = self.weight
+        if weight.is_inference():  # made under inference_mode: no version counter to notice in-place changes
+            return _as_columns(weight)
         stamp = (weight._version, weight.data_ptr())
         cached = self._columns_cache
         if cached is None or cached[0] is not weight or cached[1] != stamp:
-            columns = weight.detach().transpose(1, 2).reshape(self.out_channels, -1)
-            cached = self._columns_cache = (weight, stamp, columns)
+            cached = self._columns_cache = (weight, stamp, _as_columns(weight))
         return cached[2]
+
+
+def _as_columns(weight: torch.Tensor) -> torch.Tensor:
+    """A (C_out, C_in, k) convolution weight as (C_out, k·C_in), the order of the GEMM's columns."""
+    return weight.detach().transpose(1, 2).reshape(weight.shape[0], -1)
 
 
 class Mish(nn.Mish):
