@@ -1,12 +1,12 @@
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from sime import DiffusionPolicy, ExplorationSampler
 from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
-from sime.diffusion.unet import Conv1d, Mish
+from sime.diffusion.unet import Conv1d, GroupNorm, Mish
 from sime.toy import nearest_mode, toy_obs, two_mode_episodes
 
 TOY = dict(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=8, down_dims=(64,), step_embed_dim=32)
@@ -107,6 +107,26 @@ def test_gemm_conv_follows_weight_updates():
         check()
         conv.weight.mul_(2)
         check()
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    batch=st.integers(1, 9),
+    groups=st.integers(1, 4),
+    per_group=st.integers(1, 8),
+    length=st.integers(1, 20),
+    seed=st.integers(0, 2**16),
+)
+def test_channels_last_group_norm_equals_group_norm(batch, groups, per_group, length, seed):
+    assume(per_group * length > 1)  # torch's group norm needs two values a group
+    torch.manual_seed(seed)
+    norm = GroupNorm(groups, groups * per_group)
+    torch.nn.init.normal_(norm.weight), torch.nn.init.normal_(norm.bias)
+    x = torch.randn(batch, length, groups * per_group).transpose(1, 2)  # (B, C, L) in channels-last memory
+    with torch.no_grad():
+        fast = norm(x)
+    reference = torch.nn.functional.group_norm(x.contiguous(), groups, norm.weight, norm.bias)
+    torch.testing.assert_close(fast, reference, atol=1e-5, rtol=1e-5)
 
 
 @settings(max_examples=30, deadline=None)
