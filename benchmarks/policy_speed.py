@@ -2,12 +2,12 @@
 
 Reports parameter count; one denoiser forward at batch 1, 8 and 50; one DDIM-20
 predict_action at batch 1, 8 (a batched rollout) and 50 (inference mode); training
-iterations per second at batch 64; and three on/off ratios, each timed interleaved:
+iterations per second at batch 64; and four on/off ratios, each timed interleaved:
 predict_action with ExplorationSampler on vs off (batch 1), the GEMM convolution
-(``sime.diffusion.unet.Conv1d.gemm``) on vs off (batch 8), and the Mish formula
-(``sime.diffusion.unet.Mish``) on vs off (batch 50). Median of repeats; the three
-predict_action batch sizes are timed in turns, so their ratio sees the same load. Torch
-threads: the default (2 on this machine) unless --threads.
+(``sime.diffusion.unet.Conv1d.gemm``) on vs off (batch 8), and the channels-last group
+norm (``GroupNorm.channels_last``) and Mish formula (``Mish``) on vs off (batch 50).
+Medians of repeats; the three predict_action batch sizes are timed in turns, so their
+ratio sees the same load. Torch threads: the default (2 on this machine) unless --threads.
 
     python benchmarks/policy_speed.py [--threads N] [--runs R] [--configs default paper ...] [--out FILE]
 
@@ -24,12 +24,13 @@ from pathlib import Path
 import torch
 
 from sime import DiffusionPolicy, ExplorationSampler
-from sime.diffusion.unet import Conv1d, Mish
+from sime.diffusion.unet import Conv1d, GroupNorm, Mish
 
 OUT = Path(__file__).parent / "results"
 BATCHES = (1, 8, 50)
 HEADLINE = ("ddim20_b1_ms", "ddim20_b8_ms", "ddim20_b50_ms", "per_sample_b50_over_b1", "exploration_on_over_off",
-            "gemm_conv_on_over_off_b8", "mish_formula_on_over_off_b50", "train_it_per_s_b64")
+            "gemm_conv_on_over_off_b8", "channels_last_norm_on_over_off_b50", "mish_formula_on_over_off_b50",
+            "train_it_per_s_b64")
 CONFIGS = {"default": {}, "64-128-256": {"down_dims": (64, 128, 256)}, "paper": {"down_dims": (256, 512, 1024)}}
 
 
@@ -44,12 +45,12 @@ def timed(fn, repeats: int) -> float:
 
 
 def interleaved(calls: dict, repeats: int) -> dict:
-    """Median ms of each call, timed in turns so that load changes hit all of them alike."""
+    """Median ms of each call, timed in turns (order reversed every other turn) so that load hits all alike."""
     times = {name: [] for name in calls}
     for call in calls.values():
         call()
-    for _ in range(repeats):
-        for name, call in calls.items():
+    for turn in range(repeats):
+        for name, call in list(calls.items())[:: 1 if turn % 2 else -1]:
             start = time.perf_counter()
             call()
             times[name].append(time.perf_counter() - start)
@@ -84,11 +85,12 @@ def measure(name: str, overrides: dict, repeats: int) -> dict:
     switches = {
         "exploration_on_over_off": (lambda on: setattr(policy, "model", wrapped if on else wrapped.denoiser), 1, 2 * repeats),
         "gemm_conv_on_over_off_b8": (lambda on: setattr(Conv1d, "gemm", on), 8, repeats // 2),
+        "channels_last_norm_on_over_off_b50": (lambda on: setattr(GroupNorm, "channels_last", on), 50, repeats // 4),
         "mish_formula_on_over_off_b50": (lambda on: setattr(Mish, "min_formula_numel", formula_from if on else 2**62), 50, repeats // 4),
     }
     for key, (switch, batch, n) in switches.items():
         row[key] = on_over_off(switch, calls[batch], n)
-    Conv1d.gemm, policy.model = True, wrapped.denoiser
+    Conv1d.gemm, GroupNorm.channels_last, policy.model = True, True, wrapped.denoiser
     policy.train()
     opt = torch.optim.AdamW(policy.parameters(), lr=3e-4)
     o, a = torch.randn(64, 2, 23), torch.rand(64, 16, 7) * 2 - 1

@@ -1,15 +1,18 @@
-"""The paper's selection table and ablation table on Lift, as runs beside the first result.
+"""The paper's selection and ablation tables, and a multi-round curve, on Lift, beside the first result.
 
-Each variant changes one thing of benchmarks/configs/first_result_lift.json and runs only
-the SIME arm (``arms=["sime"]``). It starts from the first result's run folder
-(runs/first_result_lift, made by benchmarks/first_result.py): the demos and π0 of each
-seed are copied from there, and so, for the selection variants, is the SIME arm's
-collection, because selection does not change what was collected. Everything else is
-collected, trained and evaluated anew, on the same evaluation states.
+Each selection or ablation variant changes one thing of
+benchmarks/configs/first_result_lift.json and runs only the SIME arm (``arms=["sime"]``).
+It starts from the first result's run folder (runs/first_result_lift, made by
+benchmarks/first_result.py): the demos and π0 of each seed are copied from there, and so,
+for the selection variants, is the SIME arm's collection, because selection does not
+change what was collected. Everything else is collected, trained and evaluated anew, on
+the same evaluation states. The rounds study runs both arms for 3 rounds, seed 0 only; it copies the
+first result's round 0 and 1 whole and adds rounds 2 and 3.
 
     python benchmarks/first_result.py Lift      # once, if runs/first_result_lift is missing
-    python benchmarks/studies.py [selection|ablation]   # writes results/studies_lift/{selection,ablation}.{txt,json,png}
-                                                        # and each variant's config/results/report JSON
+    python benchmarks/studies.py [selection|ablation|rounds]
+        # writes results/studies_lift/{selection,ablation}.{txt,json,png}, rounds.{txt,png}
+        # and each variant's config/results/report JSON
 """
 
 import json
@@ -31,29 +34,41 @@ ABLATION = {
 }
 
 
-def seed_from_base(run: Path, config: ImproveConfig, share_collection: bool) -> None:
-    """Copy what the variant shares with the base run, unless the variant already has it."""
-    shared = ["demos.hdf5"]
+ROUNDS = {"rounds3": {"rounds": 3, "seeds": [0]}}  # one seed: 2 extra rounds of both arms take ~50 min here
+
+
+def shared_paths(config: ImproveConfig, study: str) -> list[str]:
+    """What a study's run takes over from the base run: files or whole folders."""
+    paths = ["demos.hdf5"]
     for seed in config.seeds:
-        shared += [f"seed{seed}/round0/init/policy.pt", f"seed{seed}/round0/init/eval.hdf5"]
-        if share_collection:
-            shared.append(f"seed{seed}/round0/sime/collect.hdf5")
-    for name in shared:
+        if study == "rounds":
+            paths += [f"seed{seed}/round0", f"seed{seed}/round1"]
+            continue
+        paths += [f"seed{seed}/round0/init/policy.pt", f"seed{seed}/round0/init/eval.hdf5"]
+        if study == "selection":
+            paths.append(f"seed{seed}/round0/sime/collect.hdf5")
+    return paths
+
+
+def seed_from_base(run: Path, paths: list[str]) -> None:
+    """Copy what the variant shares with the base run, unless the variant already has it."""
+    for name in paths:
         source, target = BASE / name, run / name
         if not source.exists():
             raise FileNotFoundError(f"{source} is missing: run benchmarks/first_result.py Lift first")
         if not target.exists():
             target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source, target)
+            (shutil.copytree if source.is_dir() else shutil.copy2)(source, target)
 
 
-def run_variants(variants: dict, share_collection: bool) -> list[Path]:
+def run_variants(study: str, variants: dict) -> list[Path]:
     base = json.loads((HERE / "configs" / "first_result_lift.json").read_text())
     runs = []
     for name, overrides in variants.items():
-        config = ImproveConfig(**{**base, **overrides, "arms": ["sime"]})
+        arms = {} if study == "rounds" else {"arms": ["sime"]}
+        config = ImproveConfig(**{**base, **overrides, **arms})
         run = Path("runs") / f"studies_lift_{name}"
-        seed_from_base(run, config, share_collection)
+        seed_from_base(run, shared_paths(config, study))
         run_improve(config, run)
         write_report(run)
         (OUT / run.name).mkdir(parents=True, exist_ok=True)
@@ -110,9 +125,15 @@ def plot(name: str, rows: list[dict]) -> None:
 def main(which: list[str]) -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     if not which or "selection" in which:
-        write_table("selection", [BASE] + run_variants(SELECTION, share_collection=True))
+        write_table("selection", [BASE] + run_variants("selection", SELECTION))
     if not which or "ablation" in which:
-        write_table("ablation", run_variants(ABLATION, share_collection=False) + [BASE])
+        write_table("ablation", run_variants("ablation", ABLATION) + [BASE])
+    if not which or "rounds" in which:
+        runs = run_variants("rounds", ROUNDS)
+        table = comparison_table(runs)
+        print(table, flush=True)
+        (OUT / "rounds.txt").write_text(table + "\n")
+        shutil.copy(runs[0] / "success_by_round.png", OUT / "rounds.png")
 
 
 if __name__ == "__main__":

@@ -68,11 +68,15 @@ class GroupNorm(nn.GroupNorm):
 
     The GEMM convolution returns a (B, L, C) tensor seen as (B, C, L). Torch's NHWC group-norm
     kernel normalizes it without the transposing copy that the plain kernel makes, and the next
-    convolution's windows then need none either: 7–10 % off a batch-50 forward here.
+    convolution's windows then need none either: 7–10 % off a batch-50 forward here. Set
+    ``GroupNorm.channels_last = False`` to always use the plain kernel.
     """
 
+    channels_last: bool = True
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if torch.is_grad_enabled() or x.dim() != 3 or not x.transpose(1, 2).is_contiguous():
+        keeps_layout = self.channels_last and x.dim() == 3 and x.transpose(1, 2).is_contiguous()
+        if torch.is_grad_enabled() or not keeps_layout:
             return super().forward(x)
         nhwc = x.transpose(1, 2).unsqueeze(2).permute(0, 3, 1, 2)  # (B, C, L, 1) in channels-last memory
         return F.group_norm(nhwc, self.num_groups, self.weight, self.bias, self.eps).squeeze(-1)
