@@ -58,8 +58,9 @@ def interleaved(calls: dict, repeats: int) -> dict:
 
 
 def on_over_off(switch, fn, pairs: int) -> float:
-    """Median time with a feature on over off, timed in turns."""
+    """Median time with a feature on over off, timed in turns; leaves the feature on."""
     t = interleaved({on: lambda on=on: (switch(on), fn()) for on in (False, True)}, max(5, pairs))
+    switch(True)
     return t[True] / t[False]
 
 
@@ -90,7 +91,7 @@ def measure(name: str, overrides: dict, repeats: int) -> dict:
     }
     for key, (switch, batch, n) in switches.items():
         row[key] = on_over_off(switch, calls[batch], n)
-    Conv1d.gemm, GroupNorm.channels_last, policy.model = True, True, wrapped.denoiser
+    policy.model = wrapped.denoiser
     policy.train()
     opt = torch.optim.AdamW(policy.parameters(), lr=3e-4)
     o, a = torch.randn(64, 2, 23), torch.rand(64, 16, 7) * 2 - 1
