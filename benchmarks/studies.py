@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from sime.loop import ImproveConfig, run_improve
-from sime.report import comparison_table, write_report
+from sime.report import comparison_table, result_table, write_report
 
 HERE = Path(__file__).parent
 BASE = Path("runs/first_result_lift")
@@ -130,7 +130,7 @@ def main(which: list[str]) -> None:
         write_table("ablation", run_variants("ablation", ABLATION) + [BASE])
     if not which or "rounds" in which:
         runs = run_variants("rounds", ROUNDS)
-        table = comparison_table(runs)
+        table = result_table(json.loads((runs[0] / "results.json").read_text()))
         print(table, flush=True)
         (OUT / "rounds.txt").write_text(table + "\n")
         shutil.copy(runs[0] / "success_by_round.png", OUT / "rounds.png")

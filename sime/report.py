@@ -93,7 +93,9 @@ def plot_run(run: str | Path) -> list[Path]:
         series = [init] + [r for r in rows if r["arm"] == arm]
         ax.errorbar([r["round"] for r in series], [r["mean"] for r in series], [r["std"] for r in series],
                     marker="o", capsize=3, color=COLORS[arm], label=arm)
-    ax.set(xlabel="round", ylabel="evaluation success rate", ylim=(0, 1), title=results["config"]["task"])
+    seeds = len(results["seeds"])
+    ax.set(xlabel="round", ylabel="evaluation success rate", ylim=(0, 1), xticks=sorted({r["round"] for r in rows}),
+           title=f"{results['config']['task']} ({seeds} seed{'s' if seeds > 1 else ''}; bars: std over seeds)")
     ax.legend()
     written.append(_save(fig, run / "success_by_round.png"))
 

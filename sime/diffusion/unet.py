@@ -27,7 +27,7 @@ class Conv1d(nn.Conv1d):
     """``nn.Conv1d`` (same parameters) that, without autograd, runs as one GEMM over unfolded windows.
 
     On a CPU, at the batch sizes of batched rollouts (about 8), one GEMM beats the convolution
-    kernels by 1.15–1.5× (benchmarks/policy_speed.py, ``gemm_conv_on_over_off_b8``); for training, whose backward
+    kernels by 1.3–1.6× (benchmarks/policy_speed.py, ``gemm_conv_on_over_off_b8``); for training, whose backward
     through ``unfold`` is slower, it keeps ``nn.Conv1d``'s path. Set ``Conv1d.gemm = False`` to
     always use that path.
     """
