@@ -6,8 +6,8 @@ It starts from the first result's run folder (runs/first_result_lift, made by
 benchmarks/first_result.py): the demos and π0 of each seed are copied from there, and so,
 for the selection variants, is the SIME arm's collection, because selection does not
 change what was collected. Everything else is collected, trained and evaluated anew, on
-the same evaluation states. The rounds study runs both arms for 3 rounds, seed 0 only; it copies the
-first result's round 0 and 1 whole and adds rounds 2 and 3.
+the same evaluation states. The rounds study runs both arms for 3 rounds, seed 0 only: it
+copies the first result's rounds 0 and 1 whole and adds rounds 2 and 3.
 
     python benchmarks/first_result.py Lift      # once, if runs/first_result_lift is missing
     python benchmarks/studies.py [selection|ablation|rounds]
