@@ -9,7 +9,7 @@ pytest.importorskip("metaworld")
 
 from sime import MultiAttemptWrapper  # noqa: E402
 from sime.envs import MetaWorldEnv, RobomimicEnv, env_id, low_dim_keys, make_env  # noqa: E402
-from sime.envs.demos import collect_demos, write_demos  # noqa: E402
+from sime.envs.demos import collect_demos, record_expert_episode, write_demos  # noqa: E402
 from sime.envs.experts import make_expert  # noqa: E402
 from sime.storage import read_env_args, read_hdf5  # noqa: E402
 
@@ -94,7 +94,46 @@ def test_metaworld_restore_is_bitwise_and_success_is_sticky():
 def test_experts_solve_a_handful_of_states(task, states):
     demos = collect_demos(task, states, seed=1, progress=False, max_tries=states + 2)
     assert len(demos) == states and all(d.success for d in demos)
-    assert len({len(d) for d in demos}) > 1 or states == 1  # randomized approaches differ
+    assert len({len(d) for d in demos}) > 1 or states == 1  # different states, different lengths
+
+
+STRATEGIES = [("Lift", "left"), ("Lift", "right"), ("Can", "left"), ("Can", "right"), ("Square", "left"), ("Square", "right")] + [
+    (task, strategy) for task in ("reach-wall-v3", "pick-place-wall-v3") for strategy in ("over", "left", "right")
+]
+
+
+@pytest.mark.parametrize("task,strategy", STRATEGIES)
+def test_each_strategy_solves_the_task_on_its_own(task, strategy):
+    env = make_env(task)
+    expert = make_expert(task, strategy=strategy)
+    states = 1 if task in OBS_DIMS else 3
+    for s in range(states):
+        episode = record_expert_episode(env, expert, seed=20_000 + s, rng=np.random.default_rng(s))
+        assert episode.success, f"{task} {strategy} failed from state {s}"
+        assert episode.metadata["strategy"] == strategy
+    env.close()
+
+
+def test_strategies_take_different_paths_and_nuisance_is_off_by_default():
+    env = make_env("reach-wall-v3")
+    paths = {}
+    for strategy in ("over", "left", "right"):
+        runs = [record_expert_episode(env, make_expert("reach-wall-v3", strategy=strategy), 7, np.random.default_rng(i))
+                for i in range(2)]
+        assert np.array_equal(runs[0].actions, runs[1].actions)  # without nuisance the rng changes nothing
+        paths[strategy] = runs[0].observations["obs"][:, :3]
+    assert paths["over"][:, 2].max() > 0.25 > paths["left"][:, 2].max()  # over the 0.12 m wall, or beside it
+    assert paths["left"][:, 0].min() < -0.05 and paths["right"][:, 0].max() > 0.25  # past the wall's ends
+    noisy = make_expert("reach-wall-v3", strategy="left", nuisance=True)
+    a, b = (record_expert_episode(env, noisy, 7, np.random.default_rng(i)) for i in range(2))
+    assert not np.array_equal(a.actions[: min(len(a), len(b))], b.actions[: min(len(a), len(b))])
+    with pytest.raises(ValueError, match="strategies \\('over', 'left', 'right'\\), got 'under'"):
+        make_expert("reach-wall-v3", strategy="under")
+
+
+def test_demo_sets_draw_every_strategy():
+    demos = collect_demos("pick-place-wall-v3", 6, seed=0, progress=False)
+    assert {d.metadata["strategy"] for d in demos} == {"over", "left", "right"}
 
 
 def test_demo_file_round_trips_and_restores_its_states(tmp_path):

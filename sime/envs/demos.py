@@ -28,7 +28,7 @@ def record_expert_episode(env: gym.Env, expert, seed: int, rng: np.random.Genera
     expert.reset(env.unwrapped, rng)
     sim = env.unwrapped
     observations, actions, rewards, states = [], [], [], []
-    metadata: dict[str, Any] = {"source": "scripted_expert", "seed": seed}
+    metadata: dict[str, Any] = {"source": "scripted_expert", "seed": seed, "strategy": expert.strategy}
     if isinstance(sim, RobomimicEnv):
         metadata["model_file"] = sim.get_state()["model"]
     else:
@@ -55,12 +55,20 @@ def record_expert_episode(env: gym.Env, expert, seed: int, rng: np.random.Genera
     )
 
 
-def collect_demos(task: str, count: int, seed: int = 0, progress: bool = True, max_tries: int | None = None) -> list[Episode]:
-    """``count`` successful expert demonstrations of ``task``, from initial states seeded by ``seed``."""
+def collect_demos(
+    task: str, count: int, seed: int = 0, progress: bool = True, max_tries: int | None = None, nuisance: bool = False
+) -> list[Episode]:
+    """``count`` successful expert demonstrations of ``task``, from initial states seeded by ``seed``.
+
+    The demonstrations play the expert's strategies in turn, so that each strategy holds an
+    equal share of the set (±1), and record theirs in their metadata (``"strategy"``);
+    ``nuisance`` adds random speed and pauses.
+    """
     if count < 1:
         raise ValueError(f"count must be positive, got {count}")
     env = make_env(task)
-    expert = make_expert(task)
+    strategies = make_expert(task).strategies
+    experts = [make_expert(task, strategy=s, nuisance=nuisance) for s in strategies]
     max_tries = max_tries or 3 * count + 10
     demos: list[Episode] = []
     tries = 0
@@ -68,6 +76,7 @@ def collect_demos(task: str, count: int, seed: int = 0, progress: bool = True, m
         while len(demos) < count:
             if tries >= max_tries:
                 raise RuntimeError(f"the {task} expert succeeded only {len(demos)} times in {tries} tries")
+            expert = experts[len(demos) % len(experts)]
             episode = record_expert_episode(env, expert, seed * 100_003 + tries, np.random.default_rng([seed, tries]))
             tries += 1
             if episode.success:

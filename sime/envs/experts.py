@@ -1,9 +1,15 @@
-"""Scripted demonstrators: Meta-World's shipped per-task experts, waypoint experts for robosuite.
+"""Scripted demonstrators with distinct strategies, for robosuite and Meta-World tasks.
 
-No human RoboMimic data can be downloaded here, so demonstrations come from these. The
-robosuite experts randomize their approach per episode (approach height, speed, grasp
-point, yaw offset, short pauses) so that demonstrations vary the way human ones do.
-An expert is reset with the unwrapped env and a generator, then called with observations.
+No human RoboMimic data can be downloaded here, so demonstrations come from these. Human
+demonstrations differ by *strategy* (which way around an obstacle, which side to approach
+from): the modes that modal-level exploration switches between. So each expert here has a
+set of named strategies, one drawn per demonstration (or fixed with ``strategy=``), each
+of which solves the task on its own. Nuisance variation the policy cannot observe (speed,
+pauses, small offsets) is a separate knob, ``nuisance=True``, off by default: it makes
+outcomes random per attempt instead of decided by the state.
+
+An expert is reset with the unwrapped env and a generator, then called with observations;
+after ``reset`` its ``strategy`` attribute names the strategy it plays.
 """
 
 from __future__ import annotations
@@ -18,20 +24,39 @@ from sime.envs.robomimic import RobomimicEnv
 
 
 class Expert(Protocol):
+    strategies: tuple[str, ...]
+    strategy: str
+
     def reset(self, env: Any, rng: np.random.Generator) -> None: ...
 
     def __call__(self, obs: Any) -> np.ndarray: ...
 
 
-class MetaWorldExpert:
-    """Meta-World's own scripted policy for a task (stateless, single-mode)."""
+def _check_strategy(expert: Any, strategy: str | None) -> str | None:
+    if strategy is not None and strategy not in expert.strategies:
+        raise ValueError(f"{type(expert).__name__} has strategies {expert.strategies}, got {strategy!r}")
+    return strategy
 
-    def __init__(self, task: str):
+
+def _draw_strategy(expert: Any, rng: np.random.Generator) -> str:
+    if expert.fixed_strategy is not None:
+        return expert.fixed_strategy
+    return expert.strategies[int(rng.integers(len(expert.strategies)))]
+
+
+class MetaWorldExpert:
+    """Meta-World's own scripted policy for a task (stateless, one strategy)."""
+
+    strategies = ("shipped",)
+
+    def __init__(self, task: str, strategy: str | None = None, nuisance: bool = False):
         from metaworld.policies import ENV_POLICY_MAP
 
         if task not in ENV_POLICY_MAP:
             raise ValueError(f"Meta-World ships no expert for {task!r}")
         self._policy = ENV_POLICY_MAP[task]()
+        self.fixed_strategy = _check_strategy(self, strategy)
+        self.strategy = "shipped"
 
     def reset(self, env: Any, rng: np.random.Generator) -> None:
         pass
@@ -57,15 +82,26 @@ class Waypoint:
 
 
 class WaypointExpert:
-    """Follows a list of :class:`Waypoint` phases with OSC_POSE delta actions."""
+    """Follows a list of :class:`Waypoint` phases with OSC_POSE delta actions.
+
+    Strategies ``left`` and ``right`` approach the object through a via point 10 cm to that
+    side (world y) of it; both solve the task.
+    """
 
     POS_SCALE = 0.05  # OSC_POSE output_max for position (m per unit action)
     ROT_SCALE = 0.5  # OSC_POSE output_max for rotation (rad per unit action)
+    SIDE = {"left": 1.0, "right": -1.0}  # the via point's world-y direction
+    strategies = ("left", "right")
+
+    def __init__(self, strategy: str | None = None, nuisance: bool = False):
+        self.fixed_strategy = _check_strategy(self, strategy)
+        self.nuisance = nuisance
 
     def reset(self, env: RobomimicEnv, rng: np.random.Generator) -> None:
         self.env = env
         self.rng = rng
-        self.gain = float(rng.uniform(0.6, 1.0))  # approach speed
+        self.strategy = _draw_strategy(self, rng)
+        self.gain = float(rng.uniform(0.6, 1.0)) if self.nuisance else 0.8  # approach speed
         self.phases = self.plan(env, rng)
         self.phase = 0
         self.steps_in_phase = 0
@@ -73,6 +109,25 @@ class WaypointExpert:
 
     def plan(self, env: RobomimicEnv, rng: np.random.Generator) -> list[Waypoint]:
         raise NotImplementedError
+
+    def vary(self, low, high) -> Any:
+        """A nuisance draw in [low, high] with ``nuisance=True``, else the midpoint."""
+        low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+        value = self.rng.uniform(low, high) if self.nuisance else (low + high) / 2
+        return float(value) if value.ndim == 0 else value
+
+    def hold(self) -> int:
+        """Steps to hold the gripper closed before lifting."""
+        return int(self.rng.integers(6, 10)) if self.nuisance else 8
+
+    def via(self, target: Callable[[], np.ndarray], height: float) -> Waypoint:
+        """The strategy's via point: 10 cm to its side of ``target`` and ``height`` above it."""
+        side = self.SIDE[self.strategy]
+        return Waypoint(lambda: target() + [0.0, 0.1 * side, height], -1.0, tolerance=0.03)
+
+    def grasp_yaw(self, target: Callable[[], float], period: float) -> Callable[[], float]:
+        """Grasp yaw ``target`` (mod ``period``), the equivalent nearest the gripper's yaw."""
+        return lambda: _nearest_symmetric(target(), self.eef_yaw(), period)
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         phase = self.phases[min(self.phase, len(self.phases) - 1)]
@@ -95,7 +150,7 @@ class WaypointExpert:
         ):
             self.phase += 1
             self.steps_in_phase = 0
-            if self.rng.uniform() < 0.15:
+            if self.nuisance and self.rng.uniform() < 0.15:
                 self.pause = int(self.rng.integers(2, 6))
         return action
 
@@ -128,39 +183,42 @@ def _nearest_symmetric(target: float, current: float, period: float) -> float:
 
 
 class LiftExpert(WaypointExpert):
-    """Above the cube → match its yaw (mod 90°) → descend → close → lift."""
+    """Via point beside the cube → above it at its yaw (mod 90°) → descend → close → lift."""
 
     def plan(self, env: RobomimicEnv, rng: np.random.Generator) -> list[Waypoint]:
         cube = env.suite.cube_body_id
-        offset = np.append(rng.uniform(-0.006, 0.006, 2), rng.uniform(-0.004, 0.002))
-        height = rng.uniform(0.06, 0.14)
-        yaw_offset = rng.uniform(-0.15, 0.15)
-        yaw = lambda: _nearest_symmetric(self.body_yaw(cube) + yaw_offset, self.eef_yaw(), np.pi / 2)  # noqa: E731
+        offset = self.vary([-0.006, -0.006, -0.004], [0.006, 0.006, 0.002])
+        height = self.vary(0.06, 0.14)
+        yaw_offset = self.vary(-0.15, 0.15)
+        yaw = self.grasp_yaw(lambda: self.body_yaw(cube) + yaw_offset, np.pi / 2)
         grasp = lambda: self.body_pos(cube) + offset  # noqa: E731
         return [
+            self.via(grasp, height),
             Waypoint(lambda: grasp() + [0, 0, height], -1.0, yaw, tolerance=0.015),
             Waypoint(grasp, -1.0, yaw, tolerance=0.008),
-            Waypoint(grasp, 1.0, hold=int(rng.integers(6, 10))),
+            Waypoint(grasp, 1.0, hold=self.hold()),
             Waypoint(lambda: grasp() + [0, 0, 0.25], 1.0, max_steps=400),
         ]
 
 
 class CanExpert(WaypointExpert):
-    """Above the can → descend → close → lift over the bin wall → carry to its bin cell → lower → open."""
+    """Via point beside the can → above it → descend → close → lift over the bin wall →
+    carry to its bin cell → lower → open."""
 
     def plan(self, env: RobomimicEnv, rng: np.random.Generator) -> list[Waypoint]:
         suite = env.suite
         can = suite.obj_body_id["Can"]
         goal = np.array(suite.target_bin_placements[suite.object_to_id["can"]])
-        goal[:2] += rng.uniform(-0.02, 0.02, 2)
-        offset = np.append(rng.uniform(-0.005, 0.005, 2), rng.uniform(0.0, 0.01))
-        height = rng.uniform(0.06, 0.12)
-        carry = suite.bin2_pos[2] + rng.uniform(0.2, 0.26)
+        goal[:2] += self.vary([-0.02, -0.02], [0.02, 0.02])
+        offset = self.vary([-0.005, -0.005, 0.0], [0.005, 0.005, 0.01])
+        height = self.vary(0.06, 0.12)
+        carry = suite.bin2_pos[2] + self.vary(0.2, 0.26)
         grasp = lambda: self.body_pos(can) + offset  # noqa: E731
         return [
+            self.via(grasp, height),
             Waypoint(lambda: grasp() + [0, 0, height], -1.0, tolerance=0.015),
             Waypoint(grasp, -1.0, tolerance=0.008),
-            Waypoint(grasp, 1.0, hold=int(rng.integers(6, 10))),
+            Waypoint(grasp, 1.0, hold=self.hold()),
             Waypoint(lambda: np.append(self.eef_pos()[:2], carry), 1.0, tolerance=0.03),
             Waypoint(lambda: np.append(goal[:2], carry), 1.0, tolerance=0.02, max_steps=200),
             Waypoint(lambda: np.append(goal[:2], suite.bin2_pos[2] + 0.12), 1.0, tolerance=0.02),
@@ -169,8 +227,8 @@ class CanExpert(WaypointExpert):
 
 
 class SquareExpert(WaypointExpert):
-    """Above the nut's handle → match the handle's yaw → descend → close → lift → centre the nut
-    over the square peg → lower it down the peg → open."""
+    """Via point beside the nut's handle → above it at the handle's yaw → descend → close →
+    lift → centre the nut over the square peg → lower it down the peg → open."""
 
     def plan(self, env: RobomimicEnv, rng: np.random.Generator) -> list[Waypoint]:
         suite, model = env.suite, env.suite.sim.model
@@ -178,19 +236,20 @@ class SquareExpert(WaypointExpert):
         nut = suite.obj_body_id["SquareNut"]
         peg = self.body_pos(suite.peg1_body_id)
         table = suite.table_offset[2]
-        peg_goal = peg[:2] + rng.uniform(-0.004, 0.004, 2)
-        offset = np.append(rng.uniform(-0.004, 0.004, 2), rng.uniform(-0.004, 0.0))
-        height = rng.uniform(0.06, 0.12)
-        carry = table + rng.uniform(0.16, 0.2)
+        peg_goal = peg[:2] + self.vary([-0.004, -0.004], [0.004, 0.004])
+        offset = self.vary([-0.004, -0.004, -0.004], [0.004, 0.004, 0.0])
+        height = self.vary(0.06, 0.12)
+        carry = table + self.vary(0.16, 0.2)
         handle = lambda: np.array(suite.sim.data.site_xpos[handle_site]) + offset  # noqa: E731
-        yaw = lambda: _nearest_symmetric(self.body_yaw(nut) + np.pi / 2, self.eef_yaw(), np.pi)  # noqa: E731
+        yaw = self.grasp_yaw(lambda: self.body_yaw(nut) + np.pi / 2, np.pi)
         over_peg = lambda z: lambda: np.append(peg_goal + self.eef_pos()[:2] - self.body_pos(nut)[:2], z)  # noqa: E731
         # turn the held nut so that its square hole lines up with the square peg
         square_up = lambda: self.eef_yaw() + _wrap(self.body_yaw(suite.peg1_body_id) - self.body_yaw(nut), np.pi / 2)  # noqa: E731
         return [
+            self.via(handle, height),
             Waypoint(lambda: handle() + [0, 0, height], -1.0, yaw, tolerance=0.012),
             Waypoint(handle, -1.0, yaw, tolerance=0.006),
-            Waypoint(handle, 1.0, hold=int(rng.integers(6, 10))),
+            Waypoint(handle, 1.0, hold=self.hold()),
             Waypoint(lambda: np.append(self.eef_pos()[:2], carry), 1.0, tolerance=0.02),
             Waypoint(over_peg(carry), 1.0, square_up, tolerance=0.006, max_steps=200),
             Waypoint(over_peg(table + 0.06), 1.0, square_up, tolerance=0.008),
@@ -198,12 +257,82 @@ class SquareExpert(WaypointExpert):
         ]
 
 
-def make_expert(task: str) -> Expert:
-    """The scripted expert of a task: a RoboMimic task name or a Meta-World v3 name."""
+class MetaWorldWallExpert:
+    """Strategies around Meta-World's wall (x ∈ [−0.02, 0.22], y = 0.75, 0.12 m high):
+    ``over`` it, around its ``left`` end or around its ``right`` end.
+
+    ``reach-wall-v3`` moves the hand there; ``pick-place-wall-v3`` grasps the puck first and
+    carries it. Each strategy alone solves ≥ 95 % of states (``benchmarks/strategies.py``).
+    """
+
+    strategies = ("over", "left", "right")
+    WALL_X = (-0.02, 0.22)
+    CLEARANCE = 0.07  # m beside the wall's end
+    OVER_Z = 0.30  # m, above the wall and the arm's sweep
+    GAIN = 10.0  # P gain on position error, as Meta-World's own experts
+
+    def __init__(self, task: str, strategy: str | None = None, nuisance: bool = False):
+        if task not in ("reach-wall-v3", "pick-place-wall-v3"):
+            raise ValueError(f"MetaWorldWallExpert plays reach-wall-v3 or pick-place-wall-v3, got {task!r}")
+        self.task, self.nuisance = task, nuisance
+        self.fixed_strategy = _check_strategy(self, strategy)
+
+    def reset(self, env: Any, rng: np.random.Generator) -> None:
+        self.strategy = _draw_strategy(self, rng)
+        self.rng = rng
+        self.phase = "carry" if self.task == "reach-wall-v3" else "above"
+        self.waypoint = 0
+        self.held = 0
+        self.gain = self.GAIN * (float(rng.uniform(0.5, 1.0)) if self.nuisance else 1.0)
+        self.start = None
+
+    def _route(self, goal: np.ndarray, height: float) -> list[np.ndarray]:
+        if self.strategy == "over":
+            return [np.r_[self.start[:2], self.OVER_Z], np.r_[goal[:2], self.OVER_Z], goal]
+        x = self.WALL_X[0] - self.CLEARANCE if self.strategy == "left" else self.WALL_X[1] + self.CLEARANCE
+        # past the wall at a height the arm can sweep, then straight to the goal
+        return [np.r_[x, self.start[1], height], np.r_[x, goal[1], height], np.r_[goal[:2], height], goal]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, np.float64)
+        hand, puck, goal = obs[:3], obs[4:7], obs[-3:]
+        grip = -1.0
+        if self.phase == "above":  # over the puck, gripper open
+            target = np.r_[puck[:2] + [-0.005, 0.0], puck[2] + 0.12]
+            self.phase = "descend" if np.linalg.norm(target - hand) < 0.015 else self.phase
+        elif self.phase == "descend":  # the open fingers stop about 3 cm above the puck's centre
+            target = np.r_[puck[:2] + [-0.005, 0.0], puck[2]]
+            self.phase = "close" if hand[2] - puck[2] < 0.035 else self.phase
+        elif self.phase == "close":
+            target, grip = hand, 1.0
+            self.held += 1
+            self.phase = "carry" if self.held >= 10 else self.phase
+        else:
+            carried = self.task == "pick-place-wall-v3"
+            point = puck if carried else hand
+            self.start = point.copy() if self.start is None else self.start
+            route = self._route(goal, 0.05 if carried else max(goal[2], 0.15))
+            waypoint = route[self.waypoint]
+            if self.waypoint < len(route) - 1 and np.linalg.norm(waypoint - point) < 0.02:
+                self.waypoint += 1
+            target = hand + (waypoint - point)  # the hand moves what it holds by the same amount
+            grip = 1.0 if carried else -1.0
+        action = np.r_[np.clip((target - hand) * self.gain, -1.0, 1.0), grip]
+        return action.astype(np.float32)
+
+
+def make_expert(task: str, strategy: str | None = None, nuisance: bool = False) -> Expert:
+    """The scripted expert of a task: a RoboMimic task name or a Meta-World v3 name.
+
+    ``strategy`` fixes one of the expert's ``strategies`` (default: one drawn per episode);
+    ``nuisance`` adds random speed, pauses and offsets.
+    """
     experts = {"Lift": LiftExpert, "Can": CanExpert, "Square": SquareExpert}
     if task in experts:
-        return experts[task]()
+        return experts[task](strategy, nuisance)
+    if task in ("reach-wall-v3", "pick-place-wall-v3"):
+        return MetaWorldWallExpert(task, strategy, nuisance)
     if task.endswith("-v3"):
-        return MetaWorldExpert(task)
+        return MetaWorldExpert(task, strategy, nuisance)
     raise ValueError(f"no scripted expert for {task!r}: robosuite experts exist for {sorted(experts)}; "
                      "other RoboMimic tasks need real robomimic demonstration files")
