@@ -37,7 +37,11 @@ class Exploration:
     Args:
         kind: ``"none"`` (deterministic DDIM), ``"modal"`` (SIME), ``"action"`` (action-level
             Gaussian noise), ``"ddim"`` (DDIM η > 0, "Diffusion Randomness").
-        noise_scale: σ of the modal noise on the conditioning.
+        noise_scale: σ of the modal noise.
+        noise_units: ``"normalized"``: σ on the conditioning vector as it is (normalized
+            observations in [−1, 1] for the low-dim encoder); ``"raw"``: σ in raw observation
+            units, as the authors' released code adds it (converted per dimension by
+            :meth:`~sime.diffusion.DiffusionPolicy.raw_noise_scale`).
         schedule: γ's name for the modal noise (``annealed``, ``reversed``, ``constant``).
         action_std: std of the action-level noise, in env units.
         eta: DDIM η for ``kind="ddim"``.
@@ -45,6 +49,7 @@ class Exploration:
 
     kind: ExplorationKind = "none"
     noise_scale: float = 0.01
+    noise_units: Literal["normalized", "raw"] = "normalized"
     schedule: str = "annealed"
     action_std: float = 0.05
     eta: float = 1.0
@@ -52,12 +57,14 @@ class Exploration:
     def __post_init__(self) -> None:
         if self.kind not in ("none", "modal", "action", "ddim"):
             raise ValueError(f"exploration kind must be none, modal, action or ddim, got {self.kind!r}")
+        if self.noise_units not in ("normalized", "raw"):
+            raise ValueError(f"noise_units must be 'normalized' or 'raw', got {self.noise_units!r}")
         if self.noise_scale < 0 or self.action_std < 0 or not 0 <= self.eta <= 1:
             raise ValueError(f"noise_scale and action_std must be >= 0 and eta in [0, 1], got {self}")
 
     def describe(self) -> dict[str, Any]:
         """The settings that matter for this kind (stored as episode provenance)."""
-        fields = {"none": (), "modal": ("noise_scale", "schedule"), "action": ("action_std",), "ddim": ("eta",)}
+        fields = {"none": (), "modal": ("noise_scale", "noise_units", "schedule"), "action": ("action_std",), "ddim": ("eta",)}
         return {"kind": self.kind, **{f: getattr(self, f) for f in fields[self.kind]}}
 
 
@@ -71,9 +78,12 @@ def exploring(policy: DiffusionPolicy, exploration: Exploration, generator: torc
         }
         return
     denoiser = policy.model
+    scale = exploration.noise_scale
+    if exploration.noise_units == "raw":
+        scale = policy.raw_noise_scale(scale)
     policy.model = ExplorationSampler(
         denoiser,
-        noise_scale=exploration.noise_scale,
+        noise_scale=scale,
         schedule=exploration.schedule,
         num_train_timesteps=policy.config.num_train_timesteps,
         generator=generator,

@@ -1,6 +1,7 @@
 """The reference diffusion policy (Chi et al. 2023) that the SIME loop trains and explores with."""
 
 from sime.diffusion.dataset import WindowDataset
+from sime.diffusion.mlp import MLPDenoiser
 from sime.diffusion.policy import DiffusionPolicy, DiffusionPolicyConfig, LowDimEncoder, MinMaxNormalizer
 from sime.diffusion.scheduler import DDIMSampler
 from sime.diffusion.train import TrainConfig, load_policy, train
@@ -12,6 +13,7 @@ __all__ = [
     "DiffusionPolicy",
     "DiffusionPolicyConfig",
     "LowDimEncoder",
+    "MLPDenoiser",
     "MinMaxNormalizer",
     "TrainConfig",
     "WindowDataset",

@@ -8,6 +8,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
+from sime.diffusion.mlp import MLPDenoiser
 from sime.diffusion.scheduler import DDIMSampler
 from sime.diffusion.unet import ConditionalUnet1D
 from sime.exploration import add_action_noise
@@ -16,7 +17,8 @@ from sime.exploration import add_action_noise
 @dataclasses.dataclass
 class DiffusionPolicyConfig:
     """Sizes of the reference policy. Defaults are measured CPU defaults (benchmarks/policy_speed.py);
-    ``down_dims=(256, 512, 1024)`` is the paper-sized U-Net."""
+    ``down_dims=(256, 512, 1024)`` is the paper-sized U-Net. ``denoiser="mlp"`` swaps the U-Net for
+    :class:`~sime.diffusion.mlp.MLPDenoiser` (``mlp_width``, ``mlp_depth``) behind the same call."""
 
     obs_dim: int
     action_dim: int
@@ -31,6 +33,9 @@ class DiffusionPolicyConfig:
     num_inference_steps: int = 20
     clip_sample: bool = True
     obs_keys: tuple[str, ...] | None = None
+    denoiser: str = "unet"
+    mlp_width: int = 512
+    mlp_depth: int = 4
 
     def __post_init__(self) -> None:
         self.down_dims = tuple(self.down_dims)
@@ -44,8 +49,10 @@ class DiffusionPolicyConfig:
                 f"n_obs_steps - 1 + n_action_steps = {self.n_obs_steps - 1 + self.n_action_steps} "
                 f"exceeds horizon={self.horizon}"
             )
+        if self.denoiser not in ("unet", "mlp"):
+            raise ValueError(f"denoiser must be 'unet' or 'mlp', got {self.denoiser!r}")
         factor = 2 ** (len(self.down_dims) - 1)
-        if self.horizon % factor:
+        if self.denoiser == "unet" and self.horizon % factor:
             raise ValueError(f"horizon={self.horizon} must be divisible by 2^(len(down_dims)-1) = {factor}")
 
     def to_dict(self) -> dict[str, Any]:
@@ -117,14 +124,7 @@ class DiffusionPolicy(nn.Module):
         self.obs_normalizer = MinMaxNormalizer(config.obs_dim)
         self.action_normalizer = MinMaxNormalizer(config.action_dim)
         self.obs_encoder = LowDimEncoder(config.obs_dim, config.n_obs_steps)
-        self.model: nn.Module = ConditionalUnet1D(
-            config.action_dim,
-            self.obs_encoder.output_dim,
-            config.down_dims,
-            config.kernel_size,
-            config.n_groups,
-            config.step_embed_dim,
-        )
+        self.model: nn.Module = _make_denoiser(config, self.obs_encoder.output_dim)
         self.scheduler = DDIMSampler(config.num_train_timesteps, config.num_inference_steps, config.clip_sample)
 
     def fit_normalizers(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
@@ -141,6 +141,21 @@ class DiffusionPolicy(nn.Module):
                 f"obs must have shape (batch, n_obs_steps={expected[0]}, obs_dim={expected[1]}), got "
                 f"{tuple(obs.shape)} ({detail})"
             )
+
+    def raw_noise_scale(self, sigma: float | torch.Tensor) -> torch.Tensor:
+        """Per-dimension σ on the conditioning z that equals ``sigma`` in raw observation units.
+
+        The released code adds σ to raw (unnormalized) low-dim observations; here z is the
+        normalized history, so σ_z = σ_raw · s per dimension, s the normalizer's scale, tiled
+        over the ``n_obs_steps`` of the history (the encoder's flattening order). ``sigma``
+        is a float or a per-dimension (obs_dim,) tensor.
+        """
+        if not isinstance(self.obs_encoder, LowDimEncoder):
+            raise TypeError(f"raw-unit noise needs the low-dim encoder, not {type(self.obs_encoder).__name__}")
+        sigma = torch.as_tensor(sigma, dtype=self.obs_normalizer.scale.dtype)
+        if sigma.ndim > 1 or (sigma.ndim == 1 and sigma.shape[0] != self.config.obs_dim):
+            raise ValueError(f"sigma must be a float or a ({self.config.obs_dim},) tensor, got shape {tuple(sigma.shape)}")
+        return (sigma * self.obs_normalizer.scale).repeat(self.config.n_obs_steps)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """z = ψ(o): conditioning features from a (B, To, obs_dim) history in env units."""
@@ -199,6 +214,14 @@ class DiffusionPolicy(nn.Module):
         else:
             err = err.mean(-1)
         return (err * weights).mean() if weights is not None else err.mean()
+
+
+def _make_denoiser(config: DiffusionPolicyConfig, cond_dim: int) -> nn.Module:
+    if config.denoiser == "mlp":
+        return MLPDenoiser(config.action_dim, config.horizon, cond_dim, config.mlp_width, config.mlp_depth, config.step_embed_dim)
+    return ConditionalUnet1D(
+        config.action_dim, cond_dim, config.down_dims, config.kernel_size, config.n_groups, config.step_embed_dim
+    )
 
 
 def describe_mismatch(saved: dict[str, Any], wanted: DiffusionPolicyConfig, fields: Sequence[str] | None = None) -> list[str]:

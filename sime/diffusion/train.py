@@ -7,7 +7,7 @@ import dataclasses
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import torch
 from tqdm.auto import tqdm
@@ -23,6 +23,7 @@ class TrainConfig:
     iterations: int = 2000
     batch_size: int = 64
     lr: float = 3e-4
+    betas: tuple[float, float] = (0.9, 0.999)
     weight_decay: float = 1e-6
     warmup: int = 100
     grad_clip: float = 1.0
@@ -32,6 +33,9 @@ class TrainConfig:
     checkpoint_every: int = 500
 
     def __post_init__(self) -> None:
+        self.betas = tuple(self.betas)
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise ValueError(f"betas must be two numbers in [0, 1), got {self.betas!r}")
         for name in ("iterations", "batch_size", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
@@ -60,17 +64,20 @@ def train(
     config: TrainConfig | None = None,
     checkpoint: str | os.PathLike | None = None,
     progress: bool = True,
+    snapshots: Sequence[int] = (),
 ) -> DiffusionPolicy:
     """Train ``policy`` in place and return its EMA copy (the one to evaluate).
 
     Normalizers are fitted on the dataset unless training resumes from ``checkpoint``,
     which is written every ``checkpoint_every`` iterations and at the end; an existing
-    checkpoint is resumed from, so a killed run continues where it stopped.
+    checkpoint is resumed from, so a killed run continues where it stopped. At each step
+    count in ``snapshots`` a copy is also kept beside it (:func:`snapshot_path`), for a
+    success-against-training-length curve.
     """
     config = config or TrainConfig()
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, cosine_with_warmup(config.warmup, config.iterations))
     ema = copy.deepcopy(policy).requires_grad_(False)
     step = 0
@@ -97,8 +104,16 @@ def train(
             bar.set_postfix(loss=f"{loss.item():.4f}")
         if checkpoint is not None and (step % config.checkpoint_every == 0 or step == config.iterations):
             save_checkpoint(checkpoint, policy, ema, optimizer, scheduler, generator, step, config)
+        if checkpoint is not None and step in snapshots:
+            save_checkpoint(snapshot_path(checkpoint, step), policy, ema, optimizer, scheduler, generator, step, config)
     bar.close()
     return ema.eval()
+
+
+def snapshot_path(checkpoint: str | os.PathLike, step: int) -> Path:
+    """Where :func:`train` keeps the snapshot of ``checkpoint`` at ``step``: ``policy.pt`` → ``policy_step5000.pt``."""
+    path = Path(checkpoint)
+    return path.with_name(f"{path.stem}_step{step}{path.suffix}")
 
 
 @torch.no_grad()
