@@ -116,7 +116,16 @@ def cmd_improve(args: argparse.Namespace) -> None:
     overrides = {k: v for k, v in json.loads(args.set).items()}
     if args.task:
         overrides["task"] = args.task
-    config = ImproveConfig.from_file(args.config, **overrides) if args.config else ImproveConfig(**overrides)
+    if args.protocol == "paper":
+        from sime.protocol import merge, paper_config
+
+        if args.config:
+            overrides = merge(json.loads(args.config.read_text()), overrides)
+        config = paper_config(overrides.pop("task", ImproveConfig.task), overrides)
+    elif args.config:
+        config = ImproveConfig.from_file(args.config, **overrides)
+    else:
+        config = ImproveConfig(**overrides)
     results = run_improve(config, args.out)
     write_report(args.out)
     print(result_table(results))
@@ -175,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("improve", help="run the whole SIME loop into a folder (resumes)")
+    p.add_argument("--protocol", choices=["default", "paper"], default="default",
+                   help="paper: the authors' released settings (sime/protocol.py), with --config and --set merged "
+                        "on top field by field")
     p.add_argument("--config", type=Path, help="JSON file of ImproveConfig fields")
     p.add_argument("--task", help="override the config's task")
     p.add_argument("--set", default="{}", help='more overrides as JSON, e.g. \'{"rounds": 2, "seeds": [0, 1]}\'')

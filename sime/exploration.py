@@ -27,7 +27,10 @@ class ExplorationSampler(nn.Module):
             (see :func:`scales_by_slice` for per-modality scales).
         schedule: γ as a name (``"annealed"``, ``"reversed"``, ``"constant"``), an
             :class:`~sime.AnnealingSchedule` or any callable λ ↦ γ.
-        num_train_timesteps: K, the number of diffusion steps the denoiser was trained with.
+        num_train_timesteps: K, the number of diffusion steps the denoiser was trained with: an
+            int, or what already knows it — a diffusers scheduler (``scheduler.config``), a
+            sime ``DiffusionPolicy`` or its config. A timestep outside [0, K] raises, so a
+            wrong K cannot silently switch exploration off.
         cond_arg: keyword name (str) or positional index (int) of the conditioning argument.
         timestep_arg: keyword name (str) or positional index (int) of the timestep argument.
         generator: a ``torch.Generator`` that makes the noise reproducible.
@@ -53,7 +56,7 @@ class ExplorationSampler(nn.Module):
         denoiser: nn.Module,
         noise_scale: float | Sequence[float] | torch.Tensor = 0.01,
         schedule: ScheduleSpec = "annealed",
-        num_train_timesteps: int = 100,
+        num_train_timesteps: int | Any = 100,
         cond_arg: str | int = "global_cond",
         timestep_arg: str | int = 1,
         generator: torch.Generator | None = None,
@@ -62,8 +65,7 @@ class ExplorationSampler(nn.Module):
         super().__init__()
         if not isinstance(denoiser, nn.Module):
             raise TypeError(f"denoiser must be an nn.Module, got {type(denoiser).__name__}")
-        if not isinstance(num_train_timesteps, int) or num_train_timesteps <= 0:
-            raise ValueError(f"num_train_timesteps must be a positive int, got {num_train_timesteps!r}")
+        num_train_timesteps = resolve_num_train_timesteps(num_train_timesteps)
         for name, arg in (("cond_arg", cond_arg), ("timestep_arg", timestep_arg)):
             if not isinstance(arg, (str, int)) or (isinstance(arg, int) and arg < 0):
                 raise ValueError(f"{name} must be a keyword name or a non-negative position, got {arg!r}")
@@ -115,17 +117,27 @@ class ExplorationSampler(nn.Module):
             raise ValueError(f"noise_scale has {scale.shape[0]} entries but the conditioning has dim {cond.shape[-1]}")
         noise = torch.randn(cond.shape, generator=self.generator, dtype=cond.dtype, device=cond.device)
         if isinstance(timestep, int) and isinstance(self.schedule, AnnealingSchedule):
+            if not 0 <= timestep <= self.num_train_timesteps:
+                raise self._timestep_error(timestep)
             # DDIM loops pass one Python int a call: γ for the whole batch without tensor ops, a third of the cost.
             gamma = self.schedule.at(timestep / self.num_train_timesteps)  # λ = k / K
             return cond + gamma * scale * noise  # z = ψ(o) + γ(k)·n (paper, Eq. for z_t^k)
         t = torch.as_tensor(timestep, device=cond.device).to(cond.dtype).reshape(-1)
         if t.numel() not in (1, cond.shape[0]):
             raise ValueError(f"timestep has {t.numel()} entries for a batch of {cond.shape[0]}")
+        if bool((t < 0).any()) or bool((t > self.num_train_timesteps).any()):
+            raise self._timestep_error(float(t.max() if bool((t > self.num_train_timesteps).any()) else t.min()))
         # λ = k / K (paper, Preliminary: k counts down from K).
         lam = t / self.num_train_timesteps
         gamma = self.schedule(lam).to(cond.device, cond.dtype).reshape(-1, *([1] * (cond.ndim - 1)))
         # z = ψ(o) + γ(k)·n with n ~ N(0, σ²I) drawn per call and per sample (paper, Eqs. for n and z_t^k).
         return cond + gamma * scale * noise
+
+    def _timestep_error(self, timestep: float) -> ValueError:
+        return ValueError(
+            f"timestep {timestep:g} is outside [0, num_train_timesteps={self.num_train_timesteps}]: pass the K the "
+            "denoiser was trained with (an int, a diffusers scheduler or the sime policy)"
+        )
 
     def state_dict(self, *args: Any, **kwargs: Any) -> dict[str, Any]:  # type: ignore[override]
         return self.denoiser.state_dict(*args, **kwargs)
@@ -134,6 +146,26 @@ class ExplorationSampler(nn.Module):
         scale = self._noise_scale
         shown = float(scale) if scale.ndim == 0 else f"tensor of {scale.shape[0]}"
         return f"noise_scale={shown}, schedule={self.schedule!r}, num_train_timesteps={self.num_train_timesteps}, enabled={self.enabled}"
+
+
+def resolve_num_train_timesteps(spec: Any) -> int:
+    """K from an int, a diffusers scheduler, a sime ``DiffusionPolicy`` or ``DiffusionPolicyConfig``.
+
+    >>> resolve_num_train_timesteps(1000)
+    1000
+    """
+    value = spec
+    for path in (("config", "num_train_timesteps"), ("num_train_timesteps",)):
+        found = spec
+        for name in path:
+            found = found.get(name) if isinstance(found, dict) else getattr(found, name, None)
+        if found is not None:
+            value = found
+            break
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"num_train_timesteps must be a positive int or carry one (a diffusers scheduler, a sime "
+                         f"policy), got {spec!r}")
+    return value
 
 
 def _add_denoiser_prefix(state_dict: dict, prefix: str, *_: Any) -> None:

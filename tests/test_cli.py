@@ -57,3 +57,9 @@ def test_select_with_manual_mask(tmp_path):
     assert main(args) == 0
     back = read_hdf5(tmp_path / "sel.hdf5", filter_key="selected")
     assert back[0].mask is None and back[1].mask.tolist() == [True, True, False, False, True, True]
+
+
+def test_paper_protocol_validates_its_overrides_before_any_work(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["improve", "--protocol", "paper", "--task", "Lift", "--out", str(out), "--set", '{"collect_attempts": 0}']) == 2
+    assert "collect_attempts" in capsys.readouterr().err and not out.exists()

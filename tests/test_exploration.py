@@ -183,3 +183,29 @@ def test_action_noise_baseline():
     assert clipped.abs().max() <= 1.0
     with pytest.raises(ValueError, match="std"):
         add_action_noise(a, std=-1)
+
+
+def test_a_timestep_beyond_k_raises_instead_of_silently_not_exploring():
+    """A 1000-step model wrapped with the default K = 100 used to get γ = 0 on 9 of 10 steps."""
+    from sime import DiffusionPolicy
+
+    policy = DiffusionPolicy(obs_dim=3, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=4, down_dims=(16,),
+                             num_train_timesteps=1000)
+    policy.fit_normalizers(torch.randn(20, 3), torch.randn(20, 2))
+    wrapped = ExplorationSampler(policy.model, noise_scale=0.1)
+    with pytest.raises(ValueError, match="timestep 950 is outside \\[0, num_train_timesteps=100\\]"):
+        wrapped(torch.zeros(2, 8, 2), 950, global_cond=torch.zeros(2, 3))
+    with pytest.raises(ValueError, match="timestep 999 is outside"):
+        wrapped(torch.zeros(2, 8, 2), torch.tensor([3, 999]), global_cond=torch.zeros(2, 3))
+    with pytest.raises(ValueError, match="timestep -1 is outside"):
+        wrapped(torch.zeros(2, 8, 2), torch.tensor([-1, 5]), global_cond=torch.zeros(2, 3))
+    # K from what already knows it: the policy, its config, a diffusers scheduler's config
+    from diffusers import DDIMScheduler
+
+    for source in (policy, policy.config, DDIMScheduler(num_train_timesteps=1000)):
+        assert ExplorationSampler(policy.model, noise_scale=0.1, num_train_timesteps=source).num_train_timesteps == 1000
+    policy.model = ExplorationSampler(policy.model, noise_scale=0.1, num_train_timesteps=policy)
+    assert policy.predict_action(torch.zeros(2, 1, 3)).shape == (2, 4, 2)
+    for bad in (0, 2.5, True, "100", object()):
+        with pytest.raises(ValueError, match="num_train_timesteps must be a positive int"):
+            ExplorationSampler(policy.model.denoiser, num_train_timesteps=bad)

@@ -41,7 +41,7 @@ class MLPDenoiser(nn.Module):
     """
 
     def __init__(
-        self, action_dim: int, horizon: int, global_cond_dim: int, width: int = 512, depth: int = 4, step_embed_dim: int = 128
+        self, action_dim: int, horizon: int, global_cond_dim: int, width: int = 256, depth: int = 4, step_embed_dim: int = 128
     ):
         super().__init__()
         for name, value in (("action_dim", action_dim), ("horizon", horizon), ("width", width), ("depth", depth)):

@@ -34,7 +34,7 @@ class DiffusionPolicyConfig:
     clip_sample: bool = True
     obs_keys: tuple[str, ...] | None = None
     denoiser: str = "unet"
-    mlp_width: int = 512
+    mlp_width: int = 256
     mlp_depth: int = 4
 
     def __post_init__(self) -> None:
