@@ -27,7 +27,12 @@ from sime.rollout import Exploration, collect, make_vector_env, state_seeds
 from sime.storage import EpisodeStore, read_hdf5
 from sime.value import IQLConfig, iql_weights
 
-EVAL_SEED = 1_000_003  # evaluation states; collection rounds use 1000 + r
+EVAL_SEED = 1_000_003  # evaluation states; collection rounds use collection_seed(r)
+
+
+def collection_seed(round_: int) -> int:
+    """The seed of round ``round_``'s collection states (disjoint from the evaluation states)."""
+    return 1000 + round_
 SELECTIONS = ("inter_demo", "successes", "random")
 ARMS = ("baseline", "sime")
 
@@ -58,6 +63,7 @@ class ImproveConfig:
     max_episode_steps: int | None = None
     num_envs: int = 8
     arms: tuple[str, ...] = ARMS  # ("sime",) for an ablation that shares its baseline arm with another run
+    in_sample_eval: bool = False  # also evaluate on round 0's collection states, as the released code does
 
     def __post_init__(self) -> None:
         if isinstance(self.exploration, dict):
@@ -160,7 +166,7 @@ class ImproveRun:
     def _check_disjoint_states(self) -> None:
         evaluation = set(state_seeds(EVAL_SEED, self.config.eval_states))
         for r in range(self.config.rounds):
-            if evaluation & set(state_seeds(1000 + r, self.config.collect_states)):
+            if evaluation & set(state_seeds(collection_seed(r), self.config.collect_states)):
                 raise RuntimeError(f"collection round {r} shares initial states with the evaluation set")
 
     # --- artifacts --------------------------------------------------------------------------
@@ -242,7 +248,7 @@ class ImproveRun:
                 meta = {"round": r, "arm": arm, "training_seed": seed}
                 collected = self.rollouts(
                     current[arm], Path(f"seed{seed}/round{r}/{arm}/collect.hdf5"),
-                    cfg.collect_states, cfg.collect_attempts, exploration, 1000 + r, meta,
+                    cfg.collect_states, cfg.collect_attempts, exploration, collection_seed(r), meta,
                 )
                 kept = make_selector(cfg, collected, demos)(collected)
                 selected[arm] += kept
@@ -257,11 +263,17 @@ class ImproveRun:
         return {"rounds": rounds}
 
     def _evaluate(self, policy_path: Path, seed: int, round_: int, arm: str) -> dict[str, Any]:
+        """Held-out success; with ``in_sample_eval`` also success on round 0's collection states."""
         cfg = self.config
-        name = Path(f"seed{seed}/round{round_}/{arm}/eval.hdf5")
+        folder = Path(f"seed{seed}/round{round_}/{arm}")
         meta = {"round": round_, "arm": arm, "training_seed": seed, "evaluation": True}
-        episodes = self.rollouts(policy_path, name, cfg.eval_states, cfg.eval_attempts, Exploration(), EVAL_SEED, meta)
-        return success_summary(episodes)
+        episodes = self.rollouts(policy_path, folder / "eval.hdf5", cfg.eval_states, cfg.eval_attempts, Exploration(), EVAL_SEED, meta)
+        summary = success_summary(episodes)
+        if cfg.in_sample_eval:
+            in_sample = self.rollouts(policy_path, folder / "eval_in_sample.hdf5", cfg.collect_states, cfg.eval_attempts,
+                                      Exploration(), collection_seed(0), dict(meta, in_sample=True))
+            summary["in_sample"] = success_summary(in_sample)
+        return summary
 
     def _write(self, results: dict[str, Any]) -> None:
         tmp = self.out / ".results.json.tmp"

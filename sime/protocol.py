@@ -35,8 +35,9 @@ DIFFERENCES: dict[str, str] = {
                 "evaluate more stably; AdamW β (0.95, 0.999) and 2,000 warm-up steps as released",
     "denoiser": "the U-Net is 32-64-128 (1.4 M parameters) instead of 256-512-1024 (66 M), so that it "
                 "trains on a CPU; `policy.down_dims` restores the paper's size",
-    "evaluation": "on held-out initial states, and the baseline arm collects its own rollouts from the "
-                  "same collection states as the SIME arm, so both arms see identical states",
+    "evaluation": "on held-out initial states (`eval`), and also in-sample on round 0's collection "
+                  "states (`in_sample`, the released code's number); the baseline arm collects its own "
+                  "rollouts from the same collection states as the SIME arm instead of reusing π0's evaluation",
 }
 
 
@@ -61,6 +62,7 @@ def paper_config(task: str, overrides: dict[str, Any] | None = None):
         "train": {"iterations": 20_000, "batch_size": 64, "lr": 3e-4, "warmup": 2000, "betas": [0.95, 0.999]},
         "policy": {"n_obs_steps": 1, "horizon": 20, "n_action_steps": 20},
         "max_episode_steps": PAPER_HORIZONS[task] if robomimic else METAWORLD_HORIZON,
+        "in_sample_eval": True,
     }
     return ImproveConfig(**merge(base, overrides or {}))
 

@@ -38,21 +38,21 @@ class Exploration:
         kind: ``"none"`` (deterministic DDIM), ``"modal"`` (SIME), ``"action"`` (action-level
             Gaussian noise), ``"ddim"`` (DDIM η > 0, "Diffusion Randomness").
         noise_scale: σ of the modal noise.
+        schedule: γ's name for the modal noise (``annealed``, ``reversed``, ``constant``).
+        action_std: std of the action-level noise, in env units.
+        eta: DDIM η for ``kind="ddim"``.
         noise_units: ``"normalized"``: σ on the conditioning vector as it is (normalized
             observations in [−1, 1] for the low-dim encoder); ``"raw"``: σ in raw observation
             units, as the authors' released code adds it (converted per dimension by
             :meth:`~sime.diffusion.DiffusionPolicy.raw_noise_scale`).
-        schedule: γ's name for the modal noise (``annealed``, ``reversed``, ``constant``).
-        action_std: std of the action-level noise, in env units.
-        eta: DDIM η for ``kind="ddim"``.
     """
 
     kind: ExplorationKind = "none"
     noise_scale: float = 0.01
-    noise_units: Literal["normalized", "raw"] = "normalized"
     schedule: str = "annealed"
     action_std: float = 0.05
     eta: float = 1.0
+    noise_units: Literal["normalized", "raw"] = "normalized"
 
     def __post_init__(self) -> None:
         if self.kind not in ("none", "modal", "action", "ddim"):

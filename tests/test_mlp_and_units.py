@@ -96,10 +96,10 @@ def test_raw_sigma_equals_noise_added_to_raw_observations(seed, n_obs_steps, sig
 def test_raw_units_reach_the_sampler_and_bad_units_are_named():
     policy = DiffusionPolicy(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=2, n_action_steps=4, down_dims=(16,))
     policy.fit_normalizers(torch.tensor([[0.0, 0.0], [0.5, 4.0]]), torch.randn(10, 2))
-    with exploring(policy, Exploration("modal", 0.01, "raw"), torch.Generator()):
+    with exploring(policy, Exploration("modal", 0.01, noise_units="raw"), torch.Generator()):
         assert torch.allclose(policy.model.noise_scale, torch.tensor([0.04, 0.005, 0.04, 0.005]))
     with pytest.raises(ValueError, match="noise_units"):
-        Exploration("modal", 0.01, "metres")
+        Exploration("modal", 0.01, noise_units="metres")
     with pytest.raises(ValueError, match=r"\(2,\) tensor"):
         policy.raw_noise_scale(torch.ones(3))
 
@@ -110,7 +110,7 @@ def test_paper_preset_matches_the_released_code_and_merges_overrides():
     assert config.policy == {"n_obs_steps": 1, "horizon": 20, "n_action_steps": 20, "denoiser": "mlp"}
     assert config.train.iterations == 10 and config.train.lr == 3e-4 and config.train.warmup == 2000
     assert config.train.betas == (0.95, 0.999)
-    assert config.exploration == Exploration("modal", 0.01, "raw", "annealed")
+    assert config.exploration == Exploration("modal", 0.01, "annealed", noise_units="raw")
     assert paper_config("reach-wall-v3").max_episode_steps == 500
     assert set(DIFFERENCES) <= set(RELEASED_CODE) | {"denoiser"}
     assert merge({"a": {"b": 1, "c": 2}}, {"a": {"c": 3}, "d": 4}) == {"a": {"b": 1, "c": 3}, "d": 4}

@@ -34,7 +34,8 @@ def test_collect_tags_attempts_and_resumes(policy, tmp_path):
                        exploration=Exploration("modal", noise_scale=0.5), metadata={"round": 0})
     assert [(e.initial_state_id, e.attempt) for e in episodes] == [(s, a) for s in range(3) for a in range(2)]
     assert all(len(e) == 24 and e.actions.shape == (24, 4) for e in episodes)
-    assert episodes[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.5, "schedule": "annealed"}
+    assert episodes[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.5, "noise_units": "normalized",
+                                                    "schedule": "annealed"}
     # attempts of one state start identically; different states do not
     first = [e.observations["obs"][0] for e in episodes]
     assert np.array_equal(first[0], first[1]) and not np.array_equal(first[0], first[2])
@@ -118,3 +119,22 @@ def test_success_summary_counts_states():
     summary = success_summary(eps)
     assert summary["per_state_successes"] == [2, 1, 0] and summary["success_rate"] == pytest.approx(0.5)
     assert summary["all_success"] == pytest.approx(1 / 3) and summary["all_failure"] == pytest.approx(1 / 3)
+
+
+def test_paper_protocol_runs_the_loop_with_the_mlp_and_evaluates_in_sample(tmp_path):
+    from sime.protocol import paper_config
+
+    small = {"demos": 3, "seeds": [0], "collect_states": 2, "collect_attempts": 2, "eval_states": 2, "eval_attempts": 1,
+             "train": {"iterations": 20, "batch_size": 16, "warmup": 5}, "max_episode_steps": 25, "num_envs": 2,
+             "policy": {"denoiser": "mlp", "mlp_width": 32, "mlp_depth": 1, "step_embed_dim": 16}}
+    cfg = paper_config("reach-wall-v3", small)
+    results = run_improve(cfg, tmp_path, progress=False)
+    init = results["seeds"]["0"]["rounds"][0]["init"]
+    assert init["episodes"] == 2 and init["in_sample"]["episodes"] == 2 * 1
+    collected = read_hdf5(tmp_path / "seed0/round0/sime/collect.hdf5")
+    in_sample = read_hdf5(tmp_path / "seed0/round0/init/eval_in_sample.hdf5")
+    first = {e.initial_state_id: e.observations["obs"][0] for e in collected}
+    assert all(np.array_equal(e.observations["obs"][0], first[e.initial_state_id]) for e in in_sample)
+    assert collected[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.01, "noise_units": "raw",
+                                                    "schedule": "annealed"}
+    assert {d.metadata["strategy"] for d in read_hdf5(tmp_path / "demos.hdf5")} == {"over", "left", "right"}

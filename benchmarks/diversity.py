@@ -1,0 +1,232 @@
+"""The paper's premise, measured: is a converged π0's outcome decided by the initial state,
+and does modal-level exploration diversify it? (The paper's success-distribution figure.)
+
+For one task: strategy demonstrations (``sime demos``), π0 trained under the ``paper``
+protocol (1 observation step, 20-action chunks executed open-loop, lr 3e-4 with 2,000
+warm-up steps), then STATES initial states × TRIALS trials each under every exploration
+setting. Per setting it records the histogram of successes per state, the all-or-nothing
+share (0 or TRIALS successes), the never-solved share, the mean success, and the intra-class
+correlation of outcomes within a state (ICC(1) of the one-way ANOVA: 1 = the state decides
+the outcome, 0 = attempts are coin flips). ``--curve`` first evaluates snapshots of the one
+training run at several step counts, to show where success stops rising.
+
+Results accumulate in ``results/diversity/summary.json`` (one record per task and
+setting) and ``results/diversity/<task>.json``; plots go beside them. Work files
+(demos, checkpoints, episode stores) live in ``runs/diversity/<task>/``; rerunning resumes
+and skips finished settings.
+
+    OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp
+    OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --states 50 --settings none,ddim,modal_raw0.03_annealed
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
+from sime.diffusion.train import snapshot_path
+from sime.envs import make_env
+from sime.envs.demos import write_demos
+from sime.loop import collection_seed
+from sime.protocol import paper_config
+from sime.rollout import Exploration, collect, make_vector_env
+from sime.storage import EpisodeStore, read_hdf5
+
+HERE = Path(__file__).parent
+OUT = HERE / "results" / "diversity"
+COLLECTION_SEED = collection_seed(0)  # the loop's round-0 collection states
+CURVE_SEED = 1_000_003  # held-out states for the training curve (the loop's evaluation states)
+
+
+def exploration_settings() -> dict[str, Exploration]:
+    """Every setting of the study, by name."""
+    settings = {"none": Exploration(), "ddim": Exploration("ddim", eta=1.0), "action": Exploration("action", action_std=0.05)}
+    for sigma in (0.01, 0.03, 0.1):
+        for schedule in ("annealed", "reversed"):
+            settings[f"modal_raw{sigma}_{schedule}"] = Exploration("modal", sigma, schedule, noise_units="raw")
+    return settings
+
+
+def outcome_stats(per_state: np.ndarray) -> dict[str, float]:
+    """Diversity statistics of a (states, trials) 0/1 outcome matrix."""
+    states, trials = per_state.shape
+    counts = per_state.sum(1)
+    means = per_state.mean(1)
+    grand = per_state.mean()
+    msb = trials * ((means - grand) ** 2).sum() / max(states - 1, 1)  # between-state mean square
+    msw = ((per_state - means[:, None]) ** 2).sum() / (states * (trials - 1))  # within-state mean square
+    denominator = msb + (trials - 1) * msw
+    return {
+        "success_rate": float(grand),
+        "all_or_nothing": float(np.mean((counts == 0) | (counts == trials))),
+        "never_solved": float(np.mean(counts == 0)),
+        "always_solved": float(np.mean(counts == trials)),
+        "icc": float((msb - msw) / denominator) if denominator > 0 else float("nan"),
+        # the all-or-nothing share that independent coin flips at this success rate would give
+        "all_or_nothing_if_independent": float(grand**trials + (1 - grand) ** trials),
+        "histogram": np.bincount(counts.astype(int), minlength=trials + 1).tolist(),
+    }
+
+
+def outcome_matrix(episodes, states: int, trials: int) -> np.ndarray:
+    out = np.zeros((states, trials))
+    for ep in episodes:
+        out[ep.initial_state_id, ep.attempt] = ep.success
+    return out
+
+
+class Study:
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        self.work = Path("runs/diversity") / args.task
+        self.work.mkdir(parents=True, exist_ok=True)
+        policy = {"denoiser": args.denoiser} if args.denoiser != "unet" else {}
+        self.config = paper_config(
+            args.task, {"demos": args.demos, "train": {"iterations": args.iterations}, "policy": policy,
+                        "max_episode_steps": args.max_episode_steps}
+        )
+        self.env_fn = partial(make_env, args.task, terminate_on_success=True, max_episode_steps=self.config.max_episode_steps)
+        self.envs = None
+
+    def demos(self):
+        path = self.work / "demos.hdf5"
+        if not path.exists():
+            write_demos(self.args.task, self.config.demos, path, seed=0)
+        return read_hdf5(path)
+
+    def policy(self) -> Path:
+        path = self.work / "pi0.pt"
+        done = path.exists() and torch.load(path, weights_only=False)["step"] >= self.config.train.iterations
+        if not done:
+            demos = self.demos()
+            keys = tuple(demos[0].obs_keys)
+            config = DiffusionPolicyConfig(obs_dim=demos[0].obs_array(keys).shape[1], action_dim=demos[0].actions.shape[1],
+                                           obs_keys=keys, **self.config.policy)
+            torch.manual_seed(0)
+            start = time.perf_counter()
+            train(DiffusionPolicy(config), WindowDataset(demos, config.n_obs_steps, config.horizon, keys),
+                  self.config.train, path, snapshots=self.args.curve)
+            self.record({"train_seconds": time.perf_counter() - start})
+        return path
+
+    def rollouts(self, policy_path: Path, name: str, exploration: Exploration, seed: int, states: int, trials: int):
+        if self.envs is None:
+            self.envs = make_vector_env(self.env_fn, self.args.num_envs, self.args.trials)
+        store = EpisodeStore(self.work / f"{name}.hdf5")
+        start = time.perf_counter()
+        episodes = collect(load_policy(policy_path), self.env_fn, states, trials, exploration, seed, store,
+                           num_envs=self.args.num_envs, envs=self.envs)
+        store.consolidate()
+        return outcome_matrix(episodes, states, trials), time.perf_counter() - start
+
+    def curve(self, policy_path: Path) -> None:
+        rows = []
+        for step in sorted(self.args.curve):
+            path = snapshot_path(policy_path, step)
+            if not path.exists():
+                continue
+            outcomes, seconds = self.rollouts(path, f"curve_step{step}", Exploration(), CURVE_SEED,
+                                              self.args.curve_states, self.args.curve_trials)
+            rows.append({"step": step, "success_rate": float(outcomes.mean()), "states": self.args.curve_states,
+                         "trials": self.args.curve_trials, "seconds": seconds})
+            print(json.dumps(rows[-1]), flush=True)
+        self.record({"training_curve": rows})
+
+    def run(self) -> None:
+        policy_path = self.policy()
+        if self.args.curve:
+            self.curve(policy_path)
+        settings = exploration_settings()
+        for name in self.args.settings:
+            outcomes, seconds = self.rollouts(policy_path, name, settings[name], COLLECTION_SEED, self.args.states, self.args.trials)
+            record = {"task": self.args.task, "setting": name, "exploration": settings[name].describe(),
+                      "states": self.args.states, "trials": self.args.trials, **outcome_stats(outcomes),
+                      "seconds": seconds, "denoiser": self.args.denoiser, "demos": self.config.demos,
+                      "train_steps": self.config.train.iterations}
+            add_summary(record)
+            print(json.dumps({k: v for k, v in record.items() if k != "exploration"}), flush=True)
+        if self.envs is not None:
+            self.envs.close()
+        plot(self.args.task)
+
+    def record(self, fields: dict) -> None:
+        path = OUT / f"{self.args.task}.json"
+        data = json.loads(path.read_text()) if path.exists() else {}
+        data.update(fields, config=self.config.to_dict())
+        OUT.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data, indent=2))
+
+
+def add_summary(record: dict) -> None:
+    path = OUT / "summary.json"
+    rows = json.loads(path.read_text()) if path.exists() else []
+    rows = [r for r in rows if (r["task"], r["setting"]) != (record["task"], record["setting"])] + [record]
+    OUT.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rows, indent=2))
+
+
+def plot(task: str) -> None:
+    """Per setting, the histogram of successes per state; a bar chart of the shares beside it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in json.loads((OUT / "summary.json").read_text()) if r["task"] == task]
+    order = list(exploration_settings())
+    rows.sort(key=lambda r: order.index(r["setting"]) if r["setting"] in order else len(order))
+    fig, axes = plt.subplots(1, len(rows) + 1, figsize=(2.4 * (len(rows) + 1), 2.8), squeeze=False)
+    for ax, row in zip(axes[0], rows):
+        hist = np.array(row["histogram"]) / row["states"]
+        ax.bar(np.arange(len(hist)), hist, color="tab:blue")
+        ax.set_title(f"{row['setting']}\nSR {row['success_rate']:.2f}, ICC {row['icc']:.2f}", fontsize=8)
+        ax.set_xlabel(f"successes of {row['trials']}", fontsize=8)
+        ax.set_ylim(0, 1)
+    axes[0][0].set_ylabel(f"share of {rows[0]['states']} states")
+    ax = axes[0][-1]
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r["all_or_nothing"] for r in rows], 0.4, label="all or nothing")
+    ax.bar(x + 0.2, [r["never_solved"] for r in rows], 0.4, label="never solved")
+    ax.set_xticks(x, [r["setting"].replace("modal_raw", "σ") for r in rows], rotation=70, fontsize=7)
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=7)
+    fig.suptitle(f"{task}: outcomes per initial state", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(OUT / f"{task}.png", dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    settings = list(exploration_settings())
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("task", help="a task with a strategy expert, e.g. Lift or pick-place-wall-v3")
+    parser.add_argument("--demos", type=int, default=10)
+    parser.add_argument("--denoiser", default="unet", choices=["unet", "mlp"])
+    parser.add_argument("--iterations", type=int, default=20_000, help="training steps of π0")
+    parser.add_argument("--states", type=int, default=100)
+    parser.add_argument("--trials", type=int, default=10)
+    parser.add_argument("--settings", type=lambda s: s.split(","), default=settings, help=f"comma-separated, of {settings}")
+    parser.add_argument("--curve", type=lambda s: [int(x) for x in s.split(",")], default=[],
+                        help="step counts at which to evaluate training snapshots, e.g. 2500,5000,10000,20000")
+    parser.add_argument("--curve-states", type=int, default=30)
+    parser.add_argument("--curve-trials", type=int, default=2)
+    parser.add_argument("--max-episode-steps", type=int, default=None, help="default: the protocol's limit")
+    parser.add_argument("--num-envs", type=int, default=8)
+    args = parser.parse_args()
+    unknown = set(args.settings) - set(settings)
+    if unknown:
+        parser.error(f"unknown settings {sorted(unknown)}; choose from {settings}")
+    if args.max_episode_steps is None:
+        args.max_episode_steps = paper_config(args.task).max_episode_steps
+    Study(args).run()
+
+
+if __name__ == "__main__":
+    main()
