@@ -286,15 +286,24 @@ def _as_json(config: ImproveConfig) -> Any:
 
 
 def summarize(results: dict[str, Any]) -> dict[str, Any]:
-    """Mean ± std over training seeds of each policy's evaluation success, per round."""
+    """Mean ± std over training seeds of each policy's evaluation success, per round; for each
+    arm also its collection success and episodes selected, and in-sample success if measured."""
     seeds = list(results["seeds"].values())
     rounds = len(seeds[0]["rounds"])
     table = []
     for r in range(rounds):
         arms = ["init"] if r == 0 else list(results["config"].get("arms", ARMS))
         for arm in arms:
-            rates = [s["rounds"][r][arm]["eval"]["success_rate"] if r else s["rounds"][0]["init"]["success_rate"] for s in seeds]
-            table.append({"round": r, "arm": arm, "mean": float(np.mean(rates)), "std": float(np.std(rates)), "per_seed": rates})
+            evals = [s["rounds"][r][arm]["eval"] if r else s["rounds"][0]["init"] for s in seeds]
+            rates = [e["success_rate"] for e in evals]
+            row = {"round": r, "arm": arm, "mean": float(np.mean(rates)), "std": float(np.std(rates)), "per_seed": rates}
+            if all("in_sample" in e for e in evals):
+                row["in_sample_mean"] = float(np.mean([e["in_sample"]["success_rate"] for e in evals]))
+            if r:
+                entries = [s["rounds"][r][arm] for s in seeds]
+                row["collect_success"] = float(np.mean([e["collected"]["success_rate"] for e in entries]))
+                row["selected"] = [e["selected"] for e in entries]
+            table.append(row)
     return {"table": table}
 
 

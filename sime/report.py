@@ -14,18 +14,32 @@ COLORS = {"baseline": "tab:blue", "sime": "tab:orange"}
 
 
 def result_table(results: dict[str, Any]) -> str:
-    """The paper's table: π0 / baseline π_r / SIME π'_r, mean ± std over seeds, relative increment."""
+    """The paper's table: π0 / baseline π_r / SIME π'_r, mean ± std over seeds, relative increment;
+    per arm also what it collected (success of the rollouts π_{r-1} made) and selected."""
     rows = results["summary"]["table"]
     base = next(r for r in rows if r["arm"] == "init")["mean"]
     cfg = results["config"]
+    in_sample = all("in_sample_mean" in r for r in rows)
     lines = [
-        f"task {cfg['task']}: {len(results['seeds'])} seed(s), {cfg['eval_states']} states x {cfg['eval_attempts']} attempts",
-        f"{'round':>5}  {'policy':<10} {'success':>15}  {'vs pi0':>8}",
+        f"task {cfg['task']}: {len(results['seeds'])} seed(s), held-out {cfg['eval_states']} states x "
+        f"{cfg['eval_attempts']} attempts; collection {cfg['collect_states']} states x {cfg['collect_attempts']} attempts",
+        f"{'round':>5}  {'policy':<10} {'success':>15}  {'vs pi0':>8}" + (f"  {'in-sample':>9}" if in_sample else "")
+        + f"  {'collected':>9}  {'selected':>8}",
     ]
+    empty = []
     for row in rows:
         name = {"init": "pi0", "baseline": "baseline", "sime": "SIME"}[row["arm"]]
         change = "" if row["arm"] == "init" else _relative(row["mean"], base)
-        lines.append(f"{row['round']:>5}  {name:<10} {row['mean']:>7.3f} ± {row['std']:.3f}  {change:>8}")
+        line = f"{row['round']:>5}  {name:<10} {row['mean']:>7.3f} ± {row['std']:.3f}  {change:>8}"
+        if in_sample:
+            line += f"  {row['in_sample_mean']:>9.3f}"
+        if "selected" in row:
+            line += f"  {row['collect_success']:>9.3f}  {'/'.join(map(str, row['selected'])):>8}"
+            if not any(row["selected"]):
+                empty.append(f"{name} in round {row['round']}")
+        lines.append(line)
+    for what in empty:
+        lines.append(f"warning: {what} selected no episode, so it retrained on the demonstrations alone")
     return "\n".join(lines)
 
 

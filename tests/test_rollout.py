@@ -138,3 +138,20 @@ def test_paper_protocol_runs_the_loop_with_the_mlp_and_evaluates_in_sample(tmp_p
     assert collected[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.01, "noise_units": "raw",
                                                     "schedule": "annealed"}
     assert {d.metadata["strategy"] for d in read_hdf5(tmp_path / "demos.hdf5")} == {"over", "left", "right"}
+
+
+def test_result_table_shows_collection_and_selection_and_warns_when_nothing_was_selected():
+    from sime.loop import summarize
+    from sime.report import result_table
+
+    def entry(rate, selected):
+        return {"collected": {"success_rate": 0.2}, "selected": selected, "eval": {"success_rate": rate}}
+
+    results = {"config": {"task": "t", "eval_states": 2, "eval_attempts": 5, "collect_states": 3, "collect_attempts": 5},
+               "seeds": {"0": {"rounds": [{"init": {"success_rate": 0.5}}, {"baseline": entry(0.4, 0), "sime": entry(0.6, 4)}]}}}
+    results["summary"] = summarize(results)
+    table = result_table(results)
+    assert "collected" in table and "selected" in table
+    sime_line = next(line for line in table.splitlines() if "SIME" in line)
+    assert sime_line.split()[-2:] == ["0.200", "4"] and "+20%" in sime_line
+    assert "warning: baseline in round 1 selected no episode" in table and "SIME in round 1 selected" not in table
