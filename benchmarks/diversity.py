@@ -1,7 +1,9 @@
 """The paper's premise, measured: is a converged π0's outcome decided by the initial state,
 and does modal-level exploration diversify it? (The paper's success-distribution figure.)
 
-For one task: strategy demonstrations (``sime demos``), π0 trained under the ``paper``
+For one task: strategy demonstrations (``sime demos``; ``--demo-strategies by_state``, the
+default, picks each demo's strategy from its initial state as a person would, ``in_turn``
+rotates them whatever the state), π0 trained under the ``paper``
 protocol (1 observation step, 20-action chunks executed open-loop, lr 3e-4 with 2,000
 warm-up steps), then STATES initial states × TRIALS trials each under every exploration
 setting. Per setting it records the histogram of successes per state, the all-or-nothing
@@ -10,10 +12,10 @@ correlation of outcomes within a state (ICC(1) of the one-way ANOVA: 1 = the sta
 the outcome, 0 = attempts are coin flips). ``--curve`` first evaluates snapshots of the one
 training run at several step counts, to show where success stops rising.
 
-Results accumulate in ``results/diversity/summary.json`` (one record per task and
-setting) and ``results/diversity/<task>.json``; plots go beside them. Work files
-(demos, checkpoints, episode stores) live in ``runs/diversity/<task>/``; rerunning resumes
-and skips finished settings.
+Results accumulate in ``results/diversity/summary.json`` (one record per task, demo
+strategies and setting) and ``results/diversity/<task>_<demo strategies>.json``; plots go
+beside them. Work files (demos, checkpoints, episode stores) live in
+``runs/diversity/<task>-<demo strategies>/``; rerunning resumes finished settings.
 
     OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp
     OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --states 50 --settings none,ddim,modal_raw0.03_annealed
@@ -85,7 +87,8 @@ def outcome_matrix(episodes, states: int, trials: int) -> np.ndarray:
 class Study:
     def __init__(self, args: argparse.Namespace):
         self.args = args
-        self.work = Path("runs/diversity") / args.task
+        self.name = f"{args.task}_{args.demo_strategies}"
+        self.work = Path("runs/diversity") / f"{args.task}-{args.demo_strategies}"
         self.work.mkdir(parents=True, exist_ok=True)
         policy = {"denoiser": args.denoiser} if args.denoiser != "unet" else {}
         self.config = paper_config(
@@ -98,7 +101,7 @@ class Study:
     def demos(self):
         path = self.work / "demos.hdf5"
         if not path.exists():
-            write_demos(self.args.task, self.config.demos, path, seed=0)
+            write_demos(self.args.task, self.config.demos, path, seed=0, strategies=self.args.demo_strategies)
         return read_hdf5(path)
 
     def policy(self) -> Path:
@@ -146,7 +149,8 @@ class Study:
         settings = exploration_settings()
         for name in self.args.settings:
             outcomes, seconds = self.rollouts(policy_path, name, settings[name], COLLECTION_SEED, self.args.states, self.args.trials)
-            record = {"task": self.args.task, "setting": name, "exploration": settings[name].describe(),
+            record = {"task": self.args.task, "demo_strategies": self.args.demo_strategies, "setting": name,
+                      "exploration": settings[name].describe(),
                       "states": self.args.states, "trials": self.args.trials, **outcome_stats(outcomes),
                       "seconds": seconds, "denoiser": self.args.denoiser, "demos": self.config.demos,
                       "train_steps": self.config.train.iterations}
@@ -154,10 +158,10 @@ class Study:
             print(json.dumps({k: v for k, v in record.items() if k != "exploration"}), flush=True)
         if self.envs is not None:
             self.envs.close()
-        plot(self.args.task)
+        plot(self.args.task, self.args.demo_strategies)
 
     def record(self, fields: dict) -> None:
-        path = OUT / f"{self.args.task}.json"
+        path = OUT / f"{self.name}.json"
         data = json.loads(path.read_text()) if path.exists() else {}
         data.update(fields, config=self.config.to_dict())
         OUT.mkdir(parents=True, exist_ok=True)
@@ -167,19 +171,21 @@ class Study:
 def add_summary(record: dict) -> None:
     path = OUT / "summary.json"
     rows = json.loads(path.read_text()) if path.exists() else []
-    rows = [r for r in rows if (r["task"], r["setting"]) != (record["task"], record["setting"])] + [record]
+    key = ("task", "demo_strategies", "setting")
+    rows = [r for r in rows if [r[k] for k in key] != [record[k] for k in key]] + [record]
     OUT.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rows, indent=2))
 
 
-def plot(task: str) -> None:
+def plot(task: str, demo_strategies: str) -> None:
     """Per setting, the histogram of successes per state; a bar chart of the shares beside it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in json.loads((OUT / "summary.json").read_text()) if r["task"] == task]
+    rows = [r for r in json.loads((OUT / "summary.json").read_text())
+            if r["task"] == task and r["demo_strategies"] == demo_strategies]
     order = list(exploration_settings())
     rows.sort(key=lambda r: order.index(r["setting"]) if r["setting"] in order else len(order))
     fig, axes = plt.subplots(1, len(rows) + 1, figsize=(2.4 * (len(rows) + 1), 2.8), squeeze=False)
@@ -197,9 +203,9 @@ def plot(task: str) -> None:
     ax.set_xticks(x, [r["setting"].replace("modal_raw", "σ") for r in rows], rotation=70, fontsize=7)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7)
-    fig.suptitle(f"{task}: outcomes per initial state", fontsize=10)
+    fig.suptitle(f"{task}, demos {demo_strategies.replace('_', ' ')}: outcomes per initial state", fontsize=10)
     fig.tight_layout()
-    fig.savefig(OUT / f"{task}.png", dpi=110)
+    fig.savefig(OUT / f"{task}_{demo_strategies}.png", dpi=110)
     plt.close(fig)
 
 
@@ -208,6 +214,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("task", help="a task with a strategy expert, e.g. Lift or pick-place-wall-v3")
     parser.add_argument("--demos", type=int, default=10)
+    parser.add_argument("--demo-strategies", default="by_state", choices=["by_state", "in_turn"])
     parser.add_argument("--denoiser", default="unet", choices=["unet", "mlp"])
     parser.add_argument("--iterations", type=int, default=20_000, help="training steps of π0")
     parser.add_argument("--states", type=int, default=100)

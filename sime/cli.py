@@ -36,7 +36,7 @@ def _add_rollout(p: argparse.ArgumentParser) -> None:
 def cmd_demos(args: argparse.Namespace) -> None:
     from sime.envs.demos import write_demos
 
-    path = write_demos(args.task, args.count, args.out, args.seed)
+    path = write_demos(args.task, args.count, args.out, args.seed, strategies=args.strategies)
     print(f"wrote {args.count} {args.task} demonstrations to {path}")
 
 
@@ -150,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-n", "--count", type=int, default=10)
     p.add_argument("-o", "--out", type=Path, required=True)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--strategies", default="by_state", choices=["by_state", "in_turn"],
+                   help="by_state: each demo's strategy follows its initial state, as a person's would; "
+                        "in_turn: the expert's strategies take turns whatever the state")
     p.set_defaults(func=cmd_demos)
 
     p = sub.add_parser("train", help="train a diffusion policy on a robomimic HDF5 file")

@@ -44,6 +44,7 @@ class ImproveConfig:
     task: str = "reach-v3"
     demos: int = 5
     demo_seed: int = 0
+    demo_strategies: str = "by_state"  # or "in_turn" (see sime.envs.demos.collect_demos)
     rounds: int = 1
     seeds: tuple[int, ...] = (0,)
     collect_states: int = 10
@@ -82,6 +83,8 @@ class ImproveConfig:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not self.seeds:
             raise ValueError("seeds must name at least one training seed")
+        if self.demo_strategies not in ("by_state", "in_turn"):
+            raise ValueError(f"demo_strategies must be 'by_state' or 'in_turn', got {self.demo_strategies!r}")
         if self.selection not in SELECTIONS:
             raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
         if self.intra not in ("none", "iql"):
@@ -175,7 +178,8 @@ class ImproveRun:
         if not path.exists():
             from sime.envs.demos import write_demos
 
-            write_demos(self.config.task, self.config.demos, path, self.config.demo_seed, self.progress)
+            write_demos(self.config.task, self.config.demos, path, self.config.demo_seed, self.progress,
+                        strategies=self.config.demo_strategies)
         return read_hdf5(path)
 
     def policy(self, seed: int, round_: int, arm: str, data: Sequence[Episode], init: Path | None) -> Path:

@@ -131,9 +131,17 @@ def test_strategies_take_different_paths_and_nuisance_is_off_by_default():
         make_expert("reach-wall-v3", strategy="under")
 
 
-def test_demo_sets_draw_every_strategy():
-    demos = collect_demos("pick-place-wall-v3", 6, seed=0, progress=False)
-    assert {d.metadata["strategy"] for d in demos} == {"over", "left", "right"}
+def test_demo_sets_take_strategies_in_turn_or_from_the_state():
+    demos = collect_demos("pick-place-wall-v3", 6, seed=0, progress=False, strategies="in_turn")
+    assert [d.metadata["strategy"] for d in demos] == ["over", "left", "right"] * 2
+    demos = collect_demos("pick-place-wall-v3", 12, seed=0, progress=False)  # by_state, the default
+    for demo in demos:
+        x = demo.observations["obs"][0, 4]  # the puck's x decides, except within 5 mm of a boundary
+        expected = "left" if x < -0.022 else "right" if x > 0.022 else "over" if abs(x) < 0.012 else demo.metadata["strategy"]
+        assert demo.metadata["strategy"] == expected, (x, demo.metadata["strategy"])
+    assert len({d.metadata["strategy"] for d in demos}) > 1
+    with pytest.raises(ValueError, match="'random'"):
+        collect_demos("pick-place-wall-v3", 1, strategies="random")
 
 
 def test_demo_file_round_trips_and_restores_its_states(tmp_path):

@@ -105,7 +105,8 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
 
 @pytest.mark.parametrize("bad,match", [({"demos": 0}, "demos"), ({"selection": "best"}, "'best'"),
                                        ({"threshold": 2.0}, "threshold"), ({"policy": {"width": 3}}, "width"),
-                                       ({"arms": ("sime", "oracle")}, "oracle"), ({"arms": ()}, "arms")])
+                                       ({"arms": ("sime", "oracle")}, "oracle"), ({"arms": ()}, "arms"),
+                                       ({"demo_strategies": "random"}, "demo_strategies")])
 def test_bad_config_fails_before_work(bad, match):
     with pytest.raises(ValueError, match=match):
         ImproveConfig(**bad)

@@ -55,20 +55,30 @@ def record_expert_episode(env: gym.Env, expert, seed: int, rng: np.random.Genera
     )
 
 
+DEMO_STRATEGIES = ("by_state", "in_turn")
+
+
 def collect_demos(
-    task: str, count: int, seed: int = 0, progress: bool = True, max_tries: int | None = None, nuisance: bool = False
+    task: str, count: int, seed: int = 0, progress: bool = True, max_tries: int | None = None, nuisance: bool = False,
+    strategies: str = "by_state",
 ) -> list[Episode]:
     """``count`` successful expert demonstrations of ``task``, from initial states seeded by ``seed``.
 
-    The demonstrations play the expert's strategies in turn, so that each strategy holds an
-    equal share of the set (±1), and record theirs in their metadata (``"strategy"``);
-    ``nuisance`` adds random speed and pauses.
+    ``strategies="by_state"`` (default): each demonstration plays the strategy a person would
+    pick for its initial state (the expert's ``choose``), so that the state decides the mode
+    except near a boundary, as with human demonstrators. ``"in_turn"``: the strategies take
+    turns, each an equal share (±1) whatever the state. Each demonstration records its
+    strategy in its metadata (``"strategy"``); ``nuisance`` adds random speed and pauses.
     """
     if count < 1:
         raise ValueError(f"count must be positive, got {count}")
+    if strategies not in DEMO_STRATEGIES:
+        raise ValueError(f"strategies must be one of {DEMO_STRATEGIES}, got {strategies!r}")
     env = make_env(task)
-    strategies = make_expert(task).strategies
-    experts = [make_expert(task, strategy=s, nuisance=nuisance) for s in strategies]
+    if strategies == "by_state":
+        experts = [make_expert(task, nuisance=nuisance, by_state=True)]
+    else:
+        experts = [make_expert(task, strategy=s, nuisance=nuisance) for s in make_expert(task).strategies]
     max_tries = max_tries or 3 * count + 10
     demos: list[Episode] = []
     tries = 0
@@ -98,6 +108,9 @@ def env_args_for(task: str) -> dict[str, Any]:
     return {"env_name": task, "type": "metaworld", "env_kwargs": {}, "sime_task": task}
 
 
-def write_demos(task: str, count: int, path: str | os.PathLike, seed: int = 0, progress: bool = True) -> Path:
-    """Collect and write ``count`` demonstrations to a robomimic-format HDF5 file."""
-    return write_hdf5(path, collect_demos(task, count, seed, progress), env_args=env_args_for(task))
+def write_demos(
+    task: str, count: int, path: str | os.PathLike, seed: int = 0, progress: bool = True, strategies: str = "by_state"
+) -> Path:
+    """Collect and write ``count`` demonstrations to a robomimic-format HDF5 file (see :func:`collect_demos`)."""
+    demos = collect_demos(task, count, seed, progress, strategies=strategies)
+    return write_hdf5(path, demos, env_args=env_args_for(task))

@@ -38,9 +38,11 @@ def _check_strategy(expert: Any, strategy: str | None) -> str | None:
     return strategy
 
 
-def _draw_strategy(expert: Any, rng: np.random.Generator) -> str:
+def _draw_strategy(expert: Any, env: Any, rng: np.random.Generator) -> str:
     if expert.fixed_strategy is not None:
         return expert.fixed_strategy
+    if expert.by_state:
+        return expert.choose(env, rng)
     return expert.strategies[int(rng.integers(len(expert.strategies)))]
 
 
@@ -48,8 +50,9 @@ class MetaWorldExpert:
     """Meta-World's own scripted policy for a task (stateless, one strategy)."""
 
     strategies = ("shipped",)
+    by_state = False
 
-    def __init__(self, task: str, strategy: str | None = None, nuisance: bool = False):
+    def __init__(self, task: str, strategy: str | None = None, nuisance: bool = False, by_state: bool = False):
         from metaworld.policies import ENV_POLICY_MAP
 
         if task not in ENV_POLICY_MAP:
@@ -85,22 +88,33 @@ class WaypointExpert:
     """Follows a list of :class:`Waypoint` phases with OSC_POSE delta actions.
 
     Strategies ``left`` and ``right`` approach the object through a via point 10 cm to that
-    side (world y) of it; both solve the task.
+    side (world y) of it; both solve the task. With ``by_state``, the strategy is the one a
+    person would pick for the state: the side the object lies on (:meth:`side_coordinate`
+    above or below 0), drawn at random within ``BAND`` of the middle.
     """
 
     POS_SCALE = 0.05  # OSC_POSE output_max for position (m per unit action)
     ROT_SCALE = 0.5  # OSC_POSE output_max for rotation (rad per unit action)
     SIDE = {"left": 1.0, "right": -1.0}  # the via point's world-y direction
     strategies = ("left", "right")
+    BAND = 0.01  # m either side of the middle where a person might take either side
 
-    def __init__(self, strategy: str | None = None, nuisance: bool = False):
+    def __init__(self, strategy: str | None = None, nuisance: bool = False, by_state: bool = False):
         self.fixed_strategy = _check_strategy(self, strategy)
-        self.nuisance = nuisance
+        self.nuisance, self.by_state = nuisance, by_state
+
+    def side_coordinate(self, env: RobomimicEnv) -> float:
+        """Where the object lies across the workspace (m, world y from its placement's middle)."""
+        raise NotImplementedError
+
+    def choose(self, env: RobomimicEnv, rng: np.random.Generator) -> str:
+        y = self.side_coordinate(env) + rng.uniform(-self.BAND, self.BAND)
+        return "left" if y > 0 else "right"
 
     def reset(self, env: RobomimicEnv, rng: np.random.Generator) -> None:
         self.env = env
         self.rng = rng
-        self.strategy = _draw_strategy(self, rng)
+        self.strategy = _draw_strategy(self, env, rng)
         self.gain = float(rng.uniform(0.6, 1.0)) if self.nuisance else 0.8  # approach speed
         self.phases = self.plan(env, rng)
         self.phase = 0
@@ -185,6 +199,9 @@ def _nearest_symmetric(target: float, current: float, period: float) -> float:
 class LiftExpert(WaypointExpert):
     """Via point beside the cube → above it at its yaw (mod 90°) → descend → close → lift."""
 
+    def side_coordinate(self, env: RobomimicEnv) -> float:
+        return float(env.suite.sim.data.body_xpos[env.suite.cube_body_id][1])  # placed in y ∈ [−0.03, 0.03]
+
     def plan(self, env: RobomimicEnv, rng: np.random.Generator) -> list[Waypoint]:
         cube = env.suite.cube_body_id
         offset = self.vary([-0.006, -0.006, -0.004], [0.006, 0.006, 0.002])
@@ -204,6 +221,10 @@ class LiftExpert(WaypointExpert):
 class CanExpert(WaypointExpert):
     """Via point beside the can → above it → descend → close → lift over the bin wall →
     carry to its bin cell → lower → open."""
+
+    def side_coordinate(self, env: RobomimicEnv) -> float:
+        suite = env.suite
+        return float(suite.sim.data.body_xpos[suite.obj_body_id["Can"]][1] - suite.bin1_pos[1])
 
     def plan(self, env: RobomimicEnv, rng: np.random.Generator) -> list[Waypoint]:
         suite = env.suite
@@ -229,6 +250,10 @@ class CanExpert(WaypointExpert):
 class SquareExpert(WaypointExpert):
     """Via point beside the nut's handle → above it at the handle's yaw → descend → close →
     lift → centre the nut over the square peg → lower it down the peg → open."""
+
+    def side_coordinate(self, env: RobomimicEnv) -> float:
+        suite = env.suite
+        return float(suite.sim.data.body_xpos[suite.obj_body_id["SquareNut"]][1] - suite.table_offset[1] - 0.1)
 
     def plan(self, env: RobomimicEnv, rng: np.random.Generator) -> list[Waypoint]:
         suite, model = env.suite, env.suite.sim.model
@@ -262,23 +287,33 @@ class MetaWorldWallExpert:
     ``over`` it, around its ``left`` end or around its ``right`` end.
 
     ``reach-wall-v3`` moves the hand there; ``pick-place-wall-v3`` grasps the puck first and
-    carries it. Each strategy alone solves ≥ 95 % of states (``benchmarks/strategies.py``).
+    carries it. Each strategy alone solves ≥ 98 % of states (``benchmarks/strategies.py``).
+    With ``by_state`` the strategy follows the state as a person's would: left when the goal
+    (reach) or the puck (pick-place) lies left (x < −THIRD), right when it lies right
+    (x > THIRD), over in between, drawn at random within ``BAND`` of each boundary.
     """
 
     strategies = ("over", "left", "right")
+    THIRD = 0.017  # m: placements span x ∈ [−0.05, 0.05]
+    BAND = 0.005
     WALL_X = (-0.02, 0.22)
     CLEARANCE = 0.07  # m beside the wall's end
     OVER_Z = 0.30  # m, above the wall and the arm's sweep
     GAIN = 10.0  # P gain on position error, as Meta-World's own experts
 
-    def __init__(self, task: str, strategy: str | None = None, nuisance: bool = False):
+    def __init__(self, task: str, strategy: str | None = None, nuisance: bool = False, by_state: bool = False):
         if task not in ("reach-wall-v3", "pick-place-wall-v3"):
             raise ValueError(f"MetaWorldWallExpert plays reach-wall-v3 or pick-place-wall-v3, got {task!r}")
-        self.task, self.nuisance = task, nuisance
+        self.task, self.nuisance, self.by_state = task, nuisance, by_state
         self.fixed_strategy = _check_strategy(self, strategy)
 
+    def choose(self, env: Any, rng: np.random.Generator) -> str:
+        obs = env._mw._get_obs()
+        x = (obs[-3] if self.task == "reach-wall-v3" else obs[4]) + rng.uniform(-self.BAND, self.BAND)
+        return "left" if x < -self.THIRD else "right" if x > self.THIRD else "over"
+
     def reset(self, env: Any, rng: np.random.Generator) -> None:
-        self.strategy = _draw_strategy(self, rng)
+        self.strategy = _draw_strategy(self, env, rng)
         self.rng = rng
         self.phase = "carry" if self.task == "reach-wall-v3" else "above"
         self.waypoint = 0
@@ -321,18 +356,19 @@ class MetaWorldWallExpert:
         return action.astype(np.float32)
 
 
-def make_expert(task: str, strategy: str | None = None, nuisance: bool = False) -> Expert:
+def make_expert(task: str, strategy: str | None = None, nuisance: bool = False, by_state: bool = False) -> Expert:
     """The scripted expert of a task: a RoboMimic task name or a Meta-World v3 name.
 
-    ``strategy`` fixes one of the expert's ``strategies`` (default: one drawn per episode);
-    ``nuisance`` adds random speed, pauses and offsets.
+    ``strategy`` fixes one of the expert's ``strategies``; otherwise each episode draws one,
+    uniformly, or with ``by_state`` as a person would for its initial state. ``nuisance``
+    adds random speed, pauses and offsets.
     """
     experts = {"Lift": LiftExpert, "Can": CanExpert, "Square": SquareExpert}
     if task in experts:
-        return experts[task](strategy, nuisance)
+        return experts[task](strategy, nuisance, by_state)
     if task in ("reach-wall-v3", "pick-place-wall-v3"):
-        return MetaWorldWallExpert(task, strategy, nuisance)
+        return MetaWorldWallExpert(task, strategy, nuisance, by_state)
     if task.endswith("-v3"):
-        return MetaWorldExpert(task, strategy, nuisance)
+        return MetaWorldExpert(task, strategy, nuisance, by_state)
     raise ValueError(f"no scripted expert for {task!r}: robosuite experts exist for {sorted(experts)}; "
                      "other RoboMimic tasks need real robomimic demonstration files")
