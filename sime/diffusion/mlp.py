@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sime.diffusion.unet import SinusoidalStepEmbedding
+from sime.diffusion.unet import SinusoidalStepEmbedding, step_and_global_conditioning
 
 
 class FiLMResidualBlock(nn.Module):
@@ -61,13 +61,7 @@ class MLPDenoiser(nn.Module):
         batch = sample.shape[0]
         if sample.shape[1:] != (self.horizon, self.action_dim):
             raise ValueError(f"sample must have shape (batch, {self.horizon}, {self.action_dim}), got {tuple(sample.shape)}")
-        steps = torch.as_tensor(timestep, device=sample.device).reshape(-1).expand(batch)
-        cond = self.step_encoder(steps)
-        if self.global_cond_dim:
-            if global_cond is None or global_cond.shape != (batch, self.global_cond_dim):
-                got = None if global_cond is None else tuple(global_cond.shape)
-                raise ValueError(f"global_cond must have shape ({batch}, {self.global_cond_dim}), got {got}")
-            cond = torch.cat([cond, global_cond.to(cond.dtype)], dim=-1)
+        cond = step_and_global_conditioning(self.step_encoder, sample, timestep, global_cond, self.global_cond_dim)
         x = self.input(torch.cat([sample.flatten(1), cond], dim=-1))
         for block in self.blocks:
             x = block(x, cond)

@@ -23,6 +23,21 @@ class SinusoidalStepEmbedding(nn.Module):
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
+def step_and_global_conditioning(
+    step_encoder: nn.Module, sample: torch.Tensor, timestep: int | torch.Tensor, global_cond: torch.Tensor | None,
+    global_cond_dim: int,
+) -> torch.Tensor:
+    """The denoiser's conditioning: the step embedding of k, then z (checked to be (B, global_cond_dim))."""
+    batch = sample.shape[0]
+    cond = step_encoder(torch.as_tensor(timestep, device=sample.device).reshape(-1).expand(batch))
+    if not global_cond_dim:
+        return cond
+    if global_cond is None or global_cond.shape != (batch, global_cond_dim):
+        got = None if global_cond is None else tuple(global_cond.shape)
+        raise ValueError(f"global_cond must have shape ({batch}, {global_cond_dim}), got {got}")
+    return torch.cat([cond, global_cond.to(cond.dtype)], dim=-1)
+
+
 class Conv1d(nn.Conv1d):
     """``nn.Conv1d`` (same parameters) that, without autograd, runs as one GEMM over unfolded windows.
 
@@ -181,14 +196,7 @@ class ConditionalUnet1D(nn.Module):
     def forward(
         self, sample: torch.Tensor, timestep: int | torch.Tensor, global_cond: torch.Tensor | None = None
     ) -> torch.Tensor:
-        batch = sample.shape[0]
-        steps = torch.as_tensor(timestep, device=sample.device).reshape(-1).expand(batch)
-        cond = self.step_encoder(steps)
-        if self.global_cond_dim:
-            if global_cond is None or global_cond.shape != (batch, self.global_cond_dim):
-                got = None if global_cond is None else tuple(global_cond.shape)
-                raise ValueError(f"global_cond must have shape ({batch}, {self.global_cond_dim}), got {got}")
-            cond = torch.cat([cond, global_cond], dim=-1)
+        cond = step_and_global_conditioning(self.step_encoder, sample, timestep, global_cond, self.global_cond_dim)
         x = sample.transpose(1, 2)
         skips = []
         for first, second, downsample in self.down:
