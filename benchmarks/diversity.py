@@ -19,12 +19,14 @@ beside them. Work files (demos, checkpoints, episode stores) live in
 
     OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp
     OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --states 50 --settings none,ddim,modal_raw0.03_annealed
+    python benchmarks/diversity.py --report     # rebuild the plots and table.txt from summary.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -159,6 +161,7 @@ class Study:
         if self.envs is not None:
             self.envs.close()
         plot(self.args.task, self.args.demo_strategies)
+        write_table()
 
     def record(self, fields: dict) -> None:
         path = OUT / f"{self.name}.json"
@@ -209,7 +212,34 @@ def plot(task: str, demo_strategies: str) -> None:
     plt.close(fig)
 
 
+def write_table() -> str:
+    """``results/diversity/table.txt``: every record, one line each, beside the paper's figure."""
+    rows = json.loads((OUT / "summary.json").read_text())
+    order = list(exploration_settings())
+    rows.sort(key=lambda r: (r["task"], r["demo_strategies"], order.index(r["setting"]) if r["setting"] in order else 99))
+    lines = ["paper (Can-20, 10 trials): all-or-nothing 0.91 without exploration, 0.44 with SIME",
+             f"{'task':<19} {'demos':<9} {'setting':<24} {'states':>6} {'SR':>6} {'all/none':>8} {'if indep.':>9} "
+             f"{'never':>6} {'ICC':>6}"]
+    for r in rows:
+        lines.append(f"{r['task']:<19} {r['demo_strategies']:<9} {r['setting']:<24} {r['states']:>3}x{r['trials']:<2} "
+                     f"{r['success_rate']:>6.3f} {r['all_or_nothing']:>8.3f} {r['all_or_nothing_if_independent']:>9.3f} "
+                     f"{r['never_solved']:>6.3f} {r['icc']:>6.3f}")
+    text = "\n".join(lines) + "\n"
+    (OUT / "table.txt").write_text(text)
+    return text
+
+
+def report() -> None:
+    """Rebuild every plot and the table from ``summary.json``."""
+    rows = json.loads((OUT / "summary.json").read_text())
+    for task, demo_strategies in sorted({(r["task"], r["demo_strategies"]) for r in rows}):
+        plot(task, demo_strategies)
+    print(write_table(), end="")
+
+
 def main() -> None:
+    if sys.argv[1:] == ["--report"]:
+        return report()
     settings = list(exploration_settings())
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("task", help="a task with a strategy expert, e.g. Lift or pick-place-wall-v3")
