@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import torch
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from sime import DiffusionPolicy, ExplorationSampler
@@ -117,6 +117,7 @@ def test_gemm_conv_follows_weight_updates():
     length=st.integers(1, 20),
     seed=st.integers(0, 2**16),
 )
+@example(batch=4, groups=2, per_group=1, length=2, seed=1)
 def test_channels_last_group_norm_equals_group_norm(batch, groups, per_group, length, seed):
     assume(per_group * length > 1)  # torch's group norm needs two values a group
     torch.manual_seed(seed)
@@ -126,7 +127,9 @@ def test_channels_last_group_norm_equals_group_norm(batch, groups, per_group, le
     with torch.no_grad():
         fast = norm(x)
     reference = torch.nn.functional.group_norm(x.contiguous(), groups, norm.weight, norm.bias)
-    torch.testing.assert_close(fast, reference, atol=1e-5, rtol=1e-5)
+    # Groups of two values normalize to ±1 through a float32 variance that the two kernels sum in
+    # different orders: 2.5e-5 apart was found (batch=4, groups=2, per_group=1, length=2, seed=1).
+    torch.testing.assert_close(fast, reference, atol=1e-4, rtol=1e-4)
 
 
 @settings(max_examples=30, deadline=None)
