@@ -38,7 +38,7 @@ from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset
 from sime.diffusion.train import snapshot_path
 from sime.envs import make_env
 from sime.envs.demos import write_demos
-from sime.loop import collection_seed
+from sime.loop import EVAL_SEED, collection_seed
 from sime.protocol import paper_config
 from sime.rollout import Exploration, collect, make_vector_env
 from sime.storage import EpisodeStore, read_hdf5
@@ -46,7 +46,7 @@ from sime.storage import EpisodeStore, read_hdf5
 HERE = Path(__file__).parent
 OUT = HERE / "results" / "diversity"
 COLLECTION_SEED = collection_seed(0)  # the loop's round-0 collection states
-CURVE_SEED = 1_000_003  # held-out states for the training curve (the loop's evaluation states)
+CURVE_SEED = EVAL_SEED  # held-out states for the training curve: the loop's evaluation states
 
 
 def exploration_settings() -> dict[str, Exploration]:
@@ -111,12 +111,10 @@ class Study:
         done = path.exists() and torch.load(path, weights_only=False)["step"] >= self.config.train.iterations
         if not done:
             demos = self.demos()
-            keys = tuple(demos[0].obs_keys)
-            config = DiffusionPolicyConfig(obs_dim=demos[0].obs_array(keys).shape[1], action_dim=demos[0].actions.shape[1],
-                                           obs_keys=keys, **self.config.policy)
+            config = DiffusionPolicyConfig.for_episodes(demos, **self.config.policy)
             torch.manual_seed(0)
             start = time.perf_counter()
-            train(DiffusionPolicy(config), WindowDataset(demos, config.n_obs_steps, config.horizon, keys),
+            train(DiffusionPolicy(config), WindowDataset(demos, config.n_obs_steps, config.horizon, config.obs_keys),
                   self.config.train, path, snapshots=self.args.curve)
             self.record({"train_seconds": time.perf_counter() - start})
         return path

@@ -45,10 +45,8 @@ def cmd_train(args: argparse.Namespace) -> None:
     from sime.storage import read_hdf5
 
     episodes = read_hdf5(args.data, filter_key=args.filter_key)
-    keys = tuple(episodes[0].obs_keys)
-    config = DiffusionPolicyConfig(obs_dim=episodes[0].obs_array(keys).shape[1], action_dim=episodes[0].actions.shape[1],
-                                   obs_keys=keys, **json.loads(args.policy))
-    data = WindowDataset(episodes, config.n_obs_steps, config.horizon, keys)
+    config = DiffusionPolicyConfig.for_episodes(episodes, **json.loads(args.policy))
+    data = WindowDataset(episodes, config.n_obs_steps, config.horizon, config.obs_keys)
     import torch
 
     torch.manual_seed(args.seed)

@@ -125,8 +125,9 @@ class ExplorationSampler(nn.Module):
         t = torch.as_tensor(timestep, device=cond.device).to(cond.dtype).reshape(-1)
         if t.numel() not in (1, cond.shape[0]):
             raise ValueError(f"timestep has {t.numel()} entries for a batch of {cond.shape[0]}")
-        if bool((t < 0).any()) or bool((t > self.num_train_timesteps).any()):
-            raise self._timestep_error(float(t.max() if bool((t > self.num_train_timesteps).any()) else t.min()))
+        outside = (t < 0) | (t > self.num_train_timesteps)
+        if bool(outside.any()):
+            raise self._timestep_error(float(t[outside][0]))
         # λ = k / K (paper, Preliminary: k counts down from K).
         lam = t / self.num_train_timesteps
         gamma = self.schedule(lam).to(cond.device, cond.dtype).reshape(-1, *([1] * (cond.ndim - 1)))

@@ -33,6 +33,8 @@ EVAL_SEED = 1_000_003  # evaluation states; collection rounds use collection_see
 def collection_seed(round_: int) -> int:
     """The seed of round ``round_``'s collection states (disjoint from the evaluation states)."""
     return 1000 + round_
+
+
 SELECTIONS = ("inter_demo", "successes", "random")
 ARMS = ("baseline", "sime")
 
@@ -187,7 +189,7 @@ class ImproveRun:
         path = self.out / f"seed{seed}" / f"round{round_}" / arm / "policy.pt"
         if path.exists() and torch.load(path, weights_only=False)["step"] >= self.config.train.iterations:
             return path
-        config = self._policy_config(data)
+        config = DiffusionPolicyConfig.for_episodes(data, **self.config.policy)
         dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys)
         torch.manual_seed(seed)
         policy = DiffusionPolicy(config)
@@ -195,12 +197,6 @@ class ImproveRun:
             policy.load_state_dict(load_policy(init).state_dict())
         train(policy, dataset, dataclasses.replace(self.config.train, seed=seed), path, progress=self.progress)
         return path
-
-    def _policy_config(self, data: Sequence[Episode]) -> DiffusionPolicyConfig:
-        keys = tuple(data[0].obs_keys)
-        return DiffusionPolicyConfig(
-            obs_dim=data[0].obs_array(keys).shape[1], action_dim=data[0].actions.shape[1], obs_keys=keys, **self.config.policy
-        )
 
     def rollouts(self, policy_path: Path, name: Path, states: int, attempts: int, exploration: Exploration, seed: int, meta) -> list[Episode]:
         store = EpisodeStore(self.out / name)

@@ -58,6 +58,13 @@ class DiffusionPolicyConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    @classmethod
+    def for_episodes(cls, episodes: Sequence[Any], **settings: Any) -> "DiffusionPolicyConfig":
+        """The config for training on ``episodes``: their observation keys and sizes, plus ``settings``."""
+        keys = tuple(episodes[0].obs_keys)
+        obs_dim = episodes[0].obs_array(keys).shape[1]
+        return cls(obs_dim=obs_dim, action_dim=episodes[0].actions.shape[1], obs_keys=keys, **settings)
+
 
 class MinMaxNormalizer(nn.Module):
     """Per-dimension affine map of the data range onto [−1, 1]; constant dimensions map to 0."""
