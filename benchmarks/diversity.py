@@ -121,7 +121,8 @@ class Study:
 
     def rollouts(self, policy_path: Path, name: str, exploration: Exploration, seed: int, states: int, trials: int):
         if self.envs is None:
-            self.envs = make_vector_env(self.env_fn, self.args.num_envs, self.args.trials)
+            # workers restore each state for every trial of both the curve and the settings
+            self.envs = make_vector_env(self.env_fn, self.args.num_envs, max(self.args.trials, self.args.curve_trials))
         store = EpisodeStore(self.work / f"{name}.hdf5")
         start = time.perf_counter()
         episodes = collect(load_policy(policy_path), self.env_fn, states, trials, exploration, seed, store,
