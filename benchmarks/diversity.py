@@ -13,9 +13,9 @@ the outcome, 0 = attempts are coin flips). ``--curve`` first evaluates snapshots
 training run at several step counts, to show where success stops rising.
 
 Results accumulate in ``results/diversity/summary.json`` (one record per task, demo
-strategies and setting) and ``results/diversity/<task>_<demo strategies>.json``; plots go
-beside them. Work files (demos, checkpoints, episode stores) live in
-``runs/diversity/<task>-<demo strategies>/``; rerunning resumes finished settings.
+strategies, denoiser, training steps and setting) and ``results/diversity/<run>.json``, where
+<run> is ``<task>_<demo strategies>_<denoiser>_<steps>``; plots go beside them. Work files
+(demos, checkpoints, episode stores) live in ``runs/diversity/<run>/``; rerunning resumes.
 
     OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp
     OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --states 50 --settings none,ddim,modal_raw0.03_annealed
@@ -89,8 +89,8 @@ def outcome_matrix(episodes, states: int, trials: int) -> np.ndarray:
 class Study:
     def __init__(self, args: argparse.Namespace):
         self.args = args
-        self.name = f"{args.task}_{args.demo_strategies}"
-        self.work = Path("runs/diversity") / f"{args.task}-{args.demo_strategies}"
+        self.name = run_name(args.task, args.demo_strategies, args.denoiser, args.iterations)
+        self.work = Path("runs/diversity") / self.name
         self.work.mkdir(parents=True, exist_ok=True)
         policy = {"denoiser": args.denoiser} if args.denoiser != "unet" else {}
         self.config = paper_config(
@@ -159,7 +159,8 @@ class Study:
             print(json.dumps({k: v for k, v in record.items() if k != "exploration"}), flush=True)
         if self.envs is not None:
             self.envs.close()
-        plot(self.args.task, self.args.demo_strategies)
+        if self.args.settings:
+            plot(self.args.task, self.args.demo_strategies, self.args.denoiser, self.config.train.iterations)
         write_table()
 
     def record(self, fields: dict) -> None:
@@ -170,16 +171,23 @@ class Study:
         path.write_text(json.dumps(data, indent=2))
 
 
+RUN_KEY = ("task", "demo_strategies", "denoiser", "train_steps")
+
+
+def run_name(task: str, demo_strategies: str, denoiser: str, train_steps: int) -> str:
+    return f"{task}_{demo_strategies}_{denoiser}_{train_steps // 1000}k"
+
+
 def add_summary(record: dict) -> None:
     path = OUT / "summary.json"
     rows = json.loads(path.read_text()) if path.exists() else []
-    key = ("task", "demo_strategies", "setting")
+    key = (*RUN_KEY, "setting")
     rows = [r for r in rows if [r[k] for k in key] != [record[k] for k in key]] + [record]
     OUT.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rows, indent=2))
 
 
-def plot(task: str, demo_strategies: str) -> None:
+def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int) -> None:
     """Per setting, the histogram of successes per state; a bar chart of the shares beside it."""
     import matplotlib
 
@@ -187,7 +195,7 @@ def plot(task: str, demo_strategies: str) -> None:
     import matplotlib.pyplot as plt
 
     rows = [r for r in json.loads((OUT / "summary.json").read_text())
-            if r["task"] == task and r["demo_strategies"] == demo_strategies]
+            if [r[k] for k in RUN_KEY] == [task, demo_strategies, denoiser, train_steps]]
     order = list(exploration_settings())
     rows.sort(key=lambda r: order.index(r["setting"]) if r["setting"] in order else len(order))
     fig, axes = plt.subplots(1, len(rows) + 1, figsize=(2.4 * (len(rows) + 1), 2.8), squeeze=False)
@@ -205,9 +213,10 @@ def plot(task: str, demo_strategies: str) -> None:
     ax.set_xticks(x, [r["setting"].replace("modal_raw", "σ") for r in rows], rotation=70, fontsize=7)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7)
-    fig.suptitle(f"{task}, demos {demo_strategies.replace('_', ' ')}: outcomes per initial state", fontsize=10)
+    fig.suptitle(f"{task}, demos {demo_strategies.replace('_', ' ')}, {denoiser} π0 after {train_steps:,} steps: "
+                 "outcomes per initial state", fontsize=10)
     fig.tight_layout()
-    fig.savefig(OUT / f"{task}_{demo_strategies}.png", dpi=110)
+    fig.savefig(OUT / f"{run_name(task, demo_strategies, denoiser, train_steps)}.png", dpi=110)
     plt.close(fig)
 
 
@@ -215,12 +224,13 @@ def write_table() -> str:
     """``results/diversity/table.txt``: every record, one line each, beside the paper's figure."""
     rows = json.loads((OUT / "summary.json").read_text())
     order = list(exploration_settings())
-    rows.sort(key=lambda r: (r["task"], r["demo_strategies"], order.index(r["setting"]) if r["setting"] in order else 99))
+    rows.sort(key=lambda r: (*(r[k] for k in RUN_KEY), order.index(r["setting"]) if r["setting"] in order else 99))
     lines = ["paper (Can-20, 10 trials): all-or-nothing 0.91 without exploration, 0.44 with SIME",
-             f"{'task':<19} {'demos':<9} {'setting':<24} {'states':>6} {'SR':>6} {'all/none':>8} {'if indep.':>9} "
+             f"{'task':<19} {'demos':<9} {'π0':<9} {'setting':<24} {'states':>6} {'SR':>6} {'all/none':>8} {'if indep.':>9} "
              f"{'never':>6} {'ICC':>6}"]
     for r in rows:
-        lines.append(f"{r['task']:<19} {r['demo_strategies']:<9} {r['setting']:<24} {r['states']:>3}x{r['trials']:<2} "
+        pi0 = f"{r['denoiser']} {r['train_steps'] // 1000}k"
+        lines.append(f"{r['task']:<19} {r['demo_strategies']:<9} {pi0:<9} {r['setting']:<24} {r['states']:>3}x{r['trials']:<2} "
                      f"{r['success_rate']:>6.3f} {r['all_or_nothing']:>8.3f} {r['all_or_nothing_if_independent']:>9.3f} "
                      f"{r['never_solved']:>6.3f} {r['icc']:>6.3f}")
     text = "\n".join(lines) + "\n"
@@ -231,8 +241,8 @@ def write_table() -> str:
 def report() -> None:
     """Rebuild every plot and the table from ``summary.json``."""
     rows = json.loads((OUT / "summary.json").read_text())
-    for task, demo_strategies in sorted({(r["task"], r["demo_strategies"]) for r in rows}):
-        plot(task, demo_strategies)
+    for run in sorted({tuple(r[k] for k in RUN_KEY) for r in rows}):
+        plot(*run)
     print(write_table(), end="")
 
 
