@@ -39,6 +39,7 @@ from sime.diffusion.train import snapshot_path
 from sime.envs import make_env
 from sime.envs.demos import write_demos
 from sime.loop import EVAL_SEED, collection_seed
+from sime.metrics import outcome_matrix, outcome_stats
 from sime.protocol import paper_config
 from sime.rollout import Exploration, collect, make_vector_env
 from sime.storage import EpisodeStore, read_hdf5
@@ -56,34 +57,6 @@ def exploration_settings() -> dict[str, Exploration]:
         for schedule in ("annealed", "reversed"):
             settings[f"modal_raw{sigma}_{schedule}"] = Exploration("modal", sigma, schedule, noise_units="raw")
     return settings
-
-
-def outcome_stats(per_state: np.ndarray) -> dict[str, float]:
-    """Diversity statistics of a (states, trials) 0/1 outcome matrix."""
-    states, trials = per_state.shape
-    counts = per_state.sum(1)
-    means = per_state.mean(1)
-    grand = per_state.mean()
-    msb = trials * ((means - grand) ** 2).sum() / max(states - 1, 1)  # between-state mean square
-    msw = ((per_state - means[:, None]) ** 2).sum() / (states * (trials - 1))  # within-state mean square
-    denominator = msb + (trials - 1) * msw
-    return {
-        "success_rate": float(grand),
-        "all_or_nothing": float(np.mean((counts == 0) | (counts == trials))),
-        "never_solved": float(np.mean(counts == 0)),
-        "always_solved": float(np.mean(counts == trials)),
-        "icc": float((msb - msw) / denominator) if denominator > 0 else float("nan"),
-        # the all-or-nothing share that independent coin flips at this success rate would give
-        "all_or_nothing_if_independent": float(grand**trials + (1 - grand) ** trials),
-        "histogram": np.bincount(counts.astype(int), minlength=trials + 1).tolist(),
-    }
-
-
-def outcome_matrix(episodes, states: int, trials: int) -> np.ndarray:
-    out = np.zeros((states, trials))
-    for ep in episodes:
-        out[ep.initial_state_id, ep.attempt] = ep.success
-    return out
 
 
 class Study:

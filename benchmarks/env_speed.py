@@ -7,8 +7,8 @@ task's horizon).
     python benchmarks/env_speed.py [TASK ...]   # ~5 min; writes results/env_speed.json
 """
 
+import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -68,4 +68,6 @@ def main(tasks: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("tasks", nargs="*", help="tasks to measure (default: all)")
+    main(parser.parse_args().tasks)

@@ -8,11 +8,12 @@ report.json and the plots to benchmarks/results/<name>/.
     python benchmarks/first_result.py push_wall       # one of them
 """
 
+import argparse
 import shutil
-import sys
 from pathlib import Path
 
-from sime.loop import ImproveConfig, run_improve
+from sime.config import ImproveConfig
+from sime.loop import run_improve
 from sime.report import result_table, write_report
 
 HERE = Path(__file__).parent
@@ -37,4 +38,6 @@ def main(names: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("names", nargs="*", help="configs to run, e.g. lift (default: all)")
+    main(parser.parse_args().names)

@@ -13,8 +13,8 @@ config, untrained, so that every episode runs to the step limit and all modes do
     python benchmarks/rollout_speed.py [TASK ...]   # default: Lift push-wall-v3; writes results/rollout_speed.json
 """
 
+import argparse
 import json
-import sys
 import time
 from functools import partial
 from pathlib import Path
@@ -73,4 +73,6 @@ def main(tasks: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("tasks", nargs="*", help="tasks to measure (default: Lift push-wall-v3)")
+    main(parser.parse_args().tasks)

@@ -15,12 +15,13 @@ copies the first result's rounds 0 and 1 whole and adds rounds 2 and 3.
         # and each variant's config/results/report JSON
 """
 
+import argparse
 import json
 import shutil
-import sys
 from pathlib import Path
 
-from sime.loop import ImproveConfig, run_improve
+from sime.config import ImproveConfig
+from sime.loop import run_improve
 from sime.report import comparison_table, result_table, write_report
 
 HERE = Path(__file__).parent
@@ -137,4 +138,6 @@ def main(which: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("which", nargs="*", help="selection, ablation and/or rounds (default: all)")
+    main(parser.parse_args().which)

@@ -69,6 +69,11 @@ class Episode:
         return len(self.actions)
 
     @property
+    def key(self) -> tuple[int, int]:
+        """(initial state, attempt): what identifies an episode within one collection."""
+        return self.initial_state_id, self.attempt
+
+    @property
     def obs_keys(self) -> list[str]:
         return list(self.observations)
 

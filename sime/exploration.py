@@ -8,6 +8,7 @@ from typing import Any, Iterator, Sequence
 import torch
 from torch import nn
 
+from sime.rng import Generator, randn
 from sime.schedule import AnnealingSchedule, ScheduleSpec, resolve_schedule
 
 
@@ -59,7 +60,7 @@ class ExplorationSampler(nn.Module):
         num_train_timesteps: int | Any = 100,
         cond_arg: str | int = "global_cond",
         timestep_arg: str | int = 1,
-        generator: torch.Generator | None = None,
+        generator: Generator = None,
         enabled: bool = True,
     ):
         super().__init__()
@@ -115,7 +116,7 @@ class ExplorationSampler(nn.Module):
         scale = self._noise_scale.to(cond.device, cond.dtype)
         if scale.ndim == 1 and scale.shape[0] != cond.shape[-1]:
             raise ValueError(f"noise_scale has {scale.shape[0]} entries but the conditioning has dim {cond.shape[-1]}")
-        noise = torch.randn(cond.shape, generator=self.generator, dtype=cond.dtype, device=cond.device)
+        noise = randn(cond.shape, self.generator, cond.dtype, cond.device)
         if isinstance(timestep, int) and isinstance(self.schedule, AnnealingSchedule):
             if not 0 <= timestep <= self.num_train_timesteps:
                 raise self._timestep_error(timestep)
@@ -215,7 +216,7 @@ def scales_by_slice(dim: int, scales: Sequence[tuple[slice, float]], default: fl
 def add_action_noise(
     actions: torch.Tensor,
     std: float = 0.05,
-    generator: torch.Generator | None = None,
+    generator: Generator = None,
     low: float | torch.Tensor | None = None,
     high: float | torch.Tensor | None = None,
 ) -> torch.Tensor:
@@ -225,7 +226,7 @@ def add_action_noise(
     """
     if std < 0:
         raise ValueError(f"std must be non-negative, got {std!r}")
-    noisy = actions + std * torch.randn(actions.shape, generator=generator, dtype=actions.dtype, device=actions.device)
+    noisy = actions + std * randn(actions.shape, generator, actions.dtype, actions.device)
     if low is not None or high is not None:
         noisy = noisy.clamp(
             None if low is None else torch.as_tensor(low, dtype=actions.dtype),

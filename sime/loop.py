@@ -20,12 +20,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from sime import selection
-from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, TrainConfig, WindowDataset, load_policy, train
+from sime.config import ARMS, ImproveConfig, differences, from_dict
+from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
 from sime.episodes import Episode
+from sime.metrics import success_summary
 from sime.rollout import Exploration, collect, make_vector_env, state_seeds
 from sime.storage import EpisodeStore, read_hdf5
-from sime.value import IQLConfig, iql_weights
 
 EVAL_SEED = 1_000_003  # evaluation states; collection rounds use collection_seed(r)
 
@@ -35,130 +35,30 @@ def collection_seed(round_: int) -> int:
     return 1000 + round_
 
 
-SELECTIONS = ("inter_demo", "successes", "random")
-ARMS = ("baseline", "sime")
-
-
-@dataclasses.dataclass
-class ImproveConfig:
-    """Everything a ``sime improve`` run depends on; saved as ``config.json`` in the run folder."""
-
-    task: str = "reach-v3"
-    demos: int = 5
-    demo_seed: int = 0
-    demo_strategies: str = "by_state"  # or "in_turn" (see sime.envs.demos.collect_demos)
-    rounds: int = 1
-    seeds: tuple[int, ...] = (0,)
-    collect_states: int = 10
-    collect_attempts: int = 5
-    eval_states: int = 10
-    eval_attempts: int = 5
-    selection: str = "inter_demo"
-    threshold: float = 0.5
-    intra: str = "none"  # "iql": intra-demo weights w = exp((V_{t+H} − V_t)/β) on the selected data
-    iql: dict[str, Any] = dataclasses.field(default_factory=dict)
-    beta: float = 3.0
-    exploration: Exploration = dataclasses.field(default_factory=lambda: Exploration("modal", noise_scale=0.1))
-    baseline: Exploration = dataclasses.field(default_factory=Exploration)
-    finetune: bool = False
-    train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(iterations=1000, lr=1e-3))
-    policy: dict[str, Any] = dataclasses.field(default_factory=dict)
-    max_episode_steps: int | None = None
-    num_envs: int = 8
-    arms: tuple[str, ...] = ARMS  # ("sime",) for an ablation that shares its baseline arm with another run
-    in_sample_eval: bool = False  # also evaluate on round 0's collection states, as the released code does
-
-    def __post_init__(self) -> None:
-        if isinstance(self.exploration, dict):
-            self.exploration = Exploration(**self.exploration)
-        if isinstance(self.baseline, dict):
-            self.baseline = Exploration(**self.baseline)
-        if isinstance(self.train, dict):
-            self.train = TrainConfig(**self.train)
-        self.seeds = tuple(self.seeds)
-        self.arms = tuple(self.arms)
-        if not self.arms or set(self.arms) - set(ARMS) or len(set(self.arms)) != len(self.arms):
-            raise ValueError(f"arms must be distinct names from {ARMS}, got {self.arms!r}")
-        for name in ("demos", "rounds", "collect_states", "collect_attempts", "eval_states", "eval_attempts", "num_envs"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not self.seeds:
-            raise ValueError("seeds must name at least one training seed")
-        if self.demo_strategies not in ("by_state", "in_turn"):
-            raise ValueError(f"demo_strategies must be 'by_state' or 'in_turn', got {self.demo_strategies!r}")
-        if self.selection not in SELECTIONS:
-            raise ValueError(f"selection must be one of {SELECTIONS}, got {self.selection!r}")
-        if self.intra not in ("none", "iql"):
-            raise ValueError(f"intra must be 'none' or 'iql', got {self.intra!r}")
-        if self.beta <= 0:
-            raise ValueError(f"beta must be positive, got {self.beta!r}")
-        IQLConfig(**self.iql)  # fail now, not after hours of collection
-        if not 0 <= self.threshold <= 1:
-            raise ValueError(f"threshold must be in [0, 1], got {self.threshold!r}")
-        if self.max_episode_steps is not None and self.max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be positive, got {self.max_episode_steps!r}")
-        unknown = set(self.policy) - {f.name for f in dataclasses.fields(DiffusionPolicyConfig)}
-        if unknown:
-            raise ValueError(f"unknown policy settings {sorted(unknown)}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_file(cls, path: str | Path, **overrides: Any) -> "ImproveConfig":
-        return cls(**{**json.loads(Path(path).read_text()), **overrides})
-
-
-def make_selector(config: ImproveConfig, reference: Sequence[Episode], demos: Sequence[Episode] = ()) -> selection.Selector:
-    """F: SR < θ inter-demo selection, all successes, or a random successes subset of the same size;
-    then, with ``intra="iql"``, IQL segment weights fitted on ``demos`` ∪ the selection."""
-    if config.selection == "inter_demo":
-        inter = selection.inter_demo(config.threshold)
-    elif config.selection == "successes":
-        inter = selection.successes()
-    else:
-        matched = len(selection.inter_demo(config.threshold)(reference))
-        kept = selection.successes()(reference)
-        inter = selection.compose(selection.successes(), selection.random_subset(min(matched, len(kept)), seed=0))
-    if config.intra == "none":
-        return inter
-    horizon = config.policy.get("horizon", DiffusionPolicyConfig.horizon)
-    return selection.compose(inter, iql_weights(demos, IQLConfig(**config.iql), horizon=horizon, beta=config.beta))
-
-
-def success_summary(episodes: Sequence[Episode]) -> dict[str, Any]:
-    """Success rate over all attempts, and per-state success counts (for the diversity analysis)."""
-    per_state: dict[int, list[int]] = {}
-    for ep in episodes:
-        per_state.setdefault(ep.initial_state_id, []).append(int(ep.success))
-    counts = [sum(v) for _, v in sorted(per_state.items())]
-    attempts = max((len(v) for v in per_state.values()), default=0)
-    return {
-        "success_rate": float(np.mean([ep.success for ep in episodes])) if episodes else 0.0,
-        "episodes": len(episodes),
-        "states": len(per_state),
-        "attempts": attempts,
-        "per_state_successes": counts,
-        "all_success": float(np.mean([c == attempts for c in counts])) if counts else 0.0,
-        "all_failure": float(np.mean([c == 0 for c in counts])) if counts else 0.0,
-    }
-
-
 class ImproveRun:
     """One ``sime improve`` run folder: builds, or picks up, every artifact of the loop."""
 
     def __init__(self, config: ImproveConfig, out: str | Path, env_fn: Callable | None = None, progress: bool = True):
+        if env_fn is None:  # the task suites know their names: check before anything is written
+            from sime.envs import canonical_task
+
+            config = dataclasses.replace(config, task=canonical_task(config.task))
         self.config, self.out, self.progress = config, Path(out), progress
-        self.out.mkdir(parents=True, exist_ok=True)
-        saved = self.out / "config.json"
-        # Read back through ImproveConfig so that fields added since the run started take their defaults.
-        if saved.exists() and _as_json(ImproveConfig(**json.loads(saved.read_text()))) != _as_json(config):
-            raise ValueError(f"{self.out} holds a run with another config; use a new folder or the same config")
-        saved.write_text(json.dumps(config.to_dict(), indent=2))
-        self.env_fn = env_fn or self._default_env_fn()
         self._check_disjoint_states()
+        self._check_folder()
+        self.env_fn = env_fn or self._default_env_fn()
         self._envs = None
+
+    def _check_folder(self) -> None:
+        saved = self.out / "config.json"
+        if saved.exists():
+            # Read back through ImproveConfig so that fields added since the run started take their defaults.
+            changed = differences(ImproveConfig.from_file(saved).to_dict(), self.config.to_dict())
+            if changed:
+                raise ValueError(f"{self.out} holds a run with another config ({'; '.join(changed)}); "
+                                 "use a new folder or the same config")
+        self.out.mkdir(parents=True, exist_ok=True)
+        saved.write_text(json.dumps(self.config.to_dict(), indent=2))
 
     def _default_env_fn(self) -> Callable:
         from sime.envs import make_env
@@ -195,7 +95,8 @@ class ImproveRun:
         policy = DiffusionPolicy(config)
         if init is not None and self.config.finetune:
             policy.load_state_dict(load_policy(init).state_dict())
-        train(policy, dataset, dataclasses.replace(self.config.train, seed=seed), path, progress=self.progress)
+        train(policy, dataset, dataclasses.replace(self.config.train, seed=seed), path, progress=self.progress,
+              metadata={"task": self.config.task}, desc=f"seed {seed} round {round_} {_name(arm)}: train")
         return path
 
     def rollouts(self, policy_path: Path, name: Path, states: int, attempts: int, exploration: Exploration, seed: int, meta) -> list[Episode]:
@@ -204,7 +105,7 @@ class ImproveRun:
         episodes = collect(
             policy, self.env_fn, states, attempts, exploration, seed, store,
             num_envs=self.config.num_envs, metadata=dict(meta, policy=str(policy_path.relative_to(self.out))),
-            progress=self.progress, envs=self._workers(),
+            progress=self.progress, envs=self._workers(), desc=f"{name.parent}: {name.stem}".replace("/", " "),
         )
         store.consolidate()
         return episodes
@@ -250,7 +151,7 @@ class ImproveRun:
                     current[arm], Path(f"seed{seed}/round{r}/{arm}/collect.hdf5"),
                     cfg.collect_states, cfg.collect_attempts, exploration, collection_seed(r), meta,
                 )
-                kept = make_selector(cfg, collected, demos)(collected)
+                kept = cfg.selector(collected, demos)(collected)
                 selected[arm] += kept
                 current[arm] = self.policy(seed, r + 1, arm, demos + selected[arm], current[arm])
                 entry[arm] = {
@@ -281,8 +182,8 @@ class ImproveRun:
         tmp.replace(self.out / "results.json")
 
 
-def _as_json(config: ImproveConfig) -> Any:
-    return json.loads(json.dumps(config.to_dict()))
+def _name(arm: str) -> str:
+    return {"init": "π0", "baseline": "baseline", "sime": "SIME"}[arm]
 
 
 def summarize(results: dict[str, Any]) -> dict[str, Any]:

@@ -1,6 +1,6 @@
 """The ``paper`` protocol: the settings of the authors' released code, and where sime differs.
 
-``paper_config(task)`` returns the :class:`~sime.loop.ImproveConfig` that ``sime improve
+``paper_config(task)`` returns the :class:`~sime.config.ImproveConfig` that ``sime improve
 --protocol paper`` runs. Each entry of :data:`RELEASED_CODE` is a behaviour of the released
 code; :data:`DIFFERENCES` names every place the preset deliberately departs from it, and why.
 """
@@ -43,9 +43,9 @@ DIFFERENCES: dict[str, str] = {
 
 
 def paper_config(task: str, overrides: dict[str, Any] | None = None):
-    """The ``paper`` preset for ``task`` as an :class:`~sime.loop.ImproveConfig`, with ``overrides``
+    """The ``paper`` preset for ``task`` as an :class:`~sime.config.ImproveConfig`, with ``overrides``
     merged in field by field (nested settings such as ``train`` merge key by key)."""
-    from sime.loop import ImproveConfig
+    from sime.config import ImproveConfig, from_dict
 
     robomimic = task in PAPER_DEMOS
     base: dict[str, Any] = {
@@ -65,7 +65,7 @@ def paper_config(task: str, overrides: dict[str, Any] | None = None):
         "max_episode_steps": PAPER_HORIZONS[task] if robomimic else METAWORLD_HORIZON,
         "in_sample_eval": True,
     }
-    return ImproveConfig(**merge(base, overrides or {}))
+    return from_dict(ImproveConfig, merge(base, overrides or {}))
 
 
 def merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sime.storage import read_hdf5
+from sime.storage import count_episodes, read_hdf5
 
 COLORS = {"baseline": "tab:blue", "sime": "tab:orange"}
 
@@ -60,9 +60,10 @@ def comparison_table(runs: list[str | Path]) -> str:
 
 
 def _describe(exploration: dict[str, Any]) -> dict[str, Any]:
+    from sime.config import from_dict
     from sime.rollout import Exploration
 
-    return Exploration(**exploration).describe()
+    return from_dict(Exploration, exploration, "exploration").describe()
 
 
 def _relative(value: float, base: float) -> str:
@@ -103,13 +104,17 @@ def plot_run(run: str | Path) -> list[Path]:
     rows = results["summary"]["table"]
     fig, ax = plt.subplots(figsize=(5, 3.5))
     init = next(r for r in rows if r["arm"] == "init")
-    for arm in _arms(results):
-        series = [init] + [r for r in rows if r["arm"] == arm]
-        ax.errorbar([r["round"] for r in series], [r["mean"] for r in series], [r["std"] for r in series],
-                    marker="o", capsize=3, color=COLORS[arm], label=arm)
     seeds = len(results["seeds"])
-    ax.set(xlabel="round", ylabel="evaluation success rate", ylim=(0, 1), xticks=sorted({r["round"] for r in rows}),
-           title=f"{results['config']['task']} ({seeds} seed{'s' if seeds > 1 else ''}; bars: std over seeds)")
+    arms = _arms(results)
+    for k, arm in enumerate(arms):
+        series = [init] + [r for r in rows if r["arm"] == arm]
+        dodge = (k - (len(arms) - 1) / 2) * 0.06  # so that equal values do not hide one line under the other
+        ax.errorbar([r["round"] + dodge for r in series], [r["mean"] for r in series],
+                    [r["std"] for r in series] if seeds > 1 else None, marker="o", capsize=3, color=COLORS[arm],
+                    label=arm, clip_on=False)
+    spread = "bars: std over seeds" if seeds > 1 else "one seed: no spread shown"
+    ax.set(xlabel="round", ylabel="held-out success rate", ylim=(-0.02, 1.02), xticks=sorted({r["round"] for r in rows}),
+           title=f"{results['config']['task']} ({seeds} seed{'s' if seeds > 1 else ''}; {spread})")
     ax.legend()
     written.append(_save(fig, run / "success_by_round.png"))
 
@@ -134,6 +139,8 @@ def plot_run(run: str | Path) -> list[Path]:
 def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
     """End-effector xy paths of every attempt from one initial state, without and with exploration."""
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
 
     seed = next(iter(results["seeds"]))
     arms = _arms(results)
@@ -147,8 +154,14 @@ def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
             xy = _eef_xy(ep)
             ax.plot(xy[:, 0], xy[:, 1], color="tab:green" if ep.success else "tab:red", alpha=0.8)
             ax.plot(*xy[0], "ko", ms=3)
-        ax.set(title=f"{arm}: {sum(e.success for e in episodes)}/{len(episodes)} succeed", xlabel="x (m)")
+        ax.set_title(f"{arm}, π0's collection from state 0:\n{sum(e.success for e in episodes)} of "
+                     f"{len(episodes)} attempts succeed", fontsize=9)
+        ax.set_xlabel("x (m)")
+        ax.xaxis.set_major_locator(MaxNLocator(4))
     axes[0, 0].set_ylabel("y (m)")
+    handles = [Line2D([], [], color="tab:green", label="success"), Line2D([], [], color="tab:red", label="failure"),
+               Line2D([], [], color="k", marker="o", ms=3, ls="", label="start")]
+    axes[0, -1].legend(handles=handles, fontsize=8)
     return _save(fig, run / "trajectories.png")
 
 
@@ -177,3 +190,41 @@ def write_report(run: str | Path) -> str:
     (run / "report.json").write_text(json.dumps(report, indent=2))
     plot_run(run)
     return result_table(results)
+
+
+def run_status(run: str | Path) -> str:
+    """What a run folder holds and how far it got: per seed, round and arm, each artifact done or not."""
+    from sime.config import ImproveConfig
+    from sime.diffusion.train import checkpoint_metadata
+
+    run = Path(run)
+    if not (run / "config.json").exists():
+        raise FileNotFoundError(f"{run} is not a `sime improve` run folder (no config.json)")
+    cfg = ImproveConfig.from_file(run / "config.json")
+    lines = [f"{run}: {cfg.task}, seeds {list(cfg.seeds)}, {cfg.rounds} round(s), arms {list(cfg.arms)}",
+             f"  demos.hdf5: {count_episodes(run / 'demos.hdf5')} of {cfg.demos} demonstrations"]
+
+    def policy(folder: Path) -> str:
+        path = folder / "policy.pt"
+        step = checkpoint_metadata(path)["step"] if path.exists() else 0
+        return f"policy {step}/{cfg.train.iterations} steps"
+
+    def episodes(folder: Path, name: str, states: int, attempts: int) -> str:
+        return f"{name} {count_episodes(folder / f'{name}.hdf5')}/{states * attempts}"
+
+    for seed in cfg.seeds:
+        for r in range(cfg.rounds + 1):
+            for arm in ["init"] if r == 0 else cfg.arms:
+                folder = run / f"seed{seed}" / f"round{r}" / arm
+                parts = [policy(folder), episodes(folder, "eval", cfg.eval_states, cfg.eval_attempts)]
+                if cfg.in_sample_eval:
+                    parts.append(episodes(folder, "eval_in_sample", cfg.collect_states, cfg.eval_attempts))
+                lines.append(f"  seed {seed} round {r} {arm:<8} " + ", ".join(parts))
+            if r < cfg.rounds:
+                for arm in cfg.arms:
+                    folder = run / f"seed{seed}" / f"round{r}" / arm
+                    lines.append(f"  seed {seed} round {r} {arm:<8} "
+                                 + episodes(folder, "collect", cfg.collect_states, cfg.collect_attempts))
+    finished = (run / "results.json").exists() and "summary" in json.loads((run / "results.json").read_text())
+    lines.append("  finished: results.json has the summary" if finished else "  not finished: rerun the same command to resume")
+    return "\n".join(lines)

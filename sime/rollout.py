@@ -2,9 +2,11 @@
 
 Each worker process holds one env inside a :class:`~sime.MultiAttemptWrapper` and plays all
 attempts of one initial state (restored and checked by the wrapper), while the N workers
-play N initial states side by side; the policy is called once per action chunk for all
-workers that need one. Finished episodes go to an :class:`~sime.storage.EpisodeStore` as
-they end, so a killed collection resumes where it stopped.
+play N initial states side by side; the policy is called once per action chunk for all N
+workers. Finished episodes go to an :class:`~sime.storage.EpisodeStore` as they end, so a
+killed collection resumes where it stopped, and reproducibly: initial state s is always
+played by worker s mod N, in its own batch row, with noise seeded from (seed, s, attempt)
+(:mod:`sime.rng`), so a resumed run's episodes equal an uninterrupted run's bit for bit.
 """
 
 from __future__ import annotations
@@ -19,10 +21,11 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from sime.diffusion.agent import PolicyAgent
+from sime.diffusion.agent import PolicyAgent, check_observation_space
 from sime.diffusion.policy import DiffusionPolicy
 from sime.episodes import Episode
 from sime.exploration import ExplorationSampler
+from sime.rng import Generator, RowGenerators, episode_seed
 from sime.storage import EpisodeStore
 from sime.wrappers import MultiAttemptWrapper
 
@@ -37,22 +40,23 @@ class Exploration:
     Args:
         kind: ``"none"`` (deterministic DDIM), ``"modal"`` (SIME), ``"action"`` (action-level
             Gaussian noise), ``"ddim"`` (DDIM η > 0, "Diffusion Randomness").
-        noise_scale: σ of the modal noise.
+        noise_scale: σ of the modal noise (the default 0.01 in raw units is the released code's
+            low-dim setting).
         schedule: γ's name for the modal noise (``annealed``, ``reversed``, ``constant``).
         action_std: std of the action-level noise, in env units.
         eta: DDIM η for ``kind="ddim"``.
         noise_units: ``"normalized"``: σ on the conditioning vector as it is (normalized
-            observations in [−1, 1] for the low-dim encoder); ``"raw"``: σ in raw observation
-            units, as the authors' released code adds it (converted per dimension by
+            observations in [−1, 1] for the low-dim encoder); ``"raw"`` (default): σ in raw
+            observation units, as the authors' released code adds it (converted per dimension by
             :meth:`~sime.diffusion.DiffusionPolicy.raw_noise_scale`).
     """
 
     kind: ExplorationKind = "none"
     noise_scale: float = 0.01
-    schedule: str = "annealed"
+    schedule: Literal["annealed", "reversed", "constant"] = "annealed"
     action_std: float = 0.05
     eta: float = 1.0
-    noise_units: Literal["normalized", "raw"] = "normalized"
+    noise_units: Literal["normalized", "raw"] = "raw"
 
     def __post_init__(self) -> None:
         if self.kind not in ("none", "modal", "action", "ddim"):
@@ -69,7 +73,7 @@ class Exploration:
 
 
 @contextlib.contextmanager
-def exploring(policy: DiffusionPolicy, exploration: Exploration, generator: torch.Generator) -> Iterator[dict[str, float]]:
+def exploring(policy: DiffusionPolicy, exploration: Exploration, generator: Generator) -> Iterator[dict[str, float]]:
     """Set ``policy`` up for ``exploration`` and yield the sampling kwargs of :class:`PolicyAgent`."""
     if exploration.kind != "modal":
         yield {
@@ -122,6 +126,7 @@ def collect(
     progress: bool = True,
     envs: gym.vector.VectorEnv | None = None,
     timing: dict[str, float] | None = None,
+    desc: str = "rollouts",
 ) -> list[Episode]:
     """Roll ``policy`` out ``attempts`` times from each of ``num_states`` initial states.
 
@@ -131,7 +136,8 @@ def collect(
     again with the same store resumes a killed run. Returns the episodes of all states.
     ``envs`` reuses workers from :func:`make_vector_env` (with at least ``attempts``
     attempts) across calls, which saves their start-up (seconds per robosuite worker).
-    ``timing``, if given, receives the seconds spent in the policy and in the envs.
+    ``timing``, if given, receives the seconds spent in the policy and in the envs; ``desc``
+    labels the progress bar.
     """
     if num_states < 1 or attempts < 1 or num_envs < 1:
         raise ValueError(f"num_states, attempts and num_envs must be positive, got {num_states}, {attempts}, {num_envs}")
@@ -144,33 +150,34 @@ def collect(
     finished: list[Episode] = []
     if jobs:
         owned = envs is None
-        if owned:
-            envs = make_vector_env(env_fn, min(num_envs, len(jobs)), attempts, asynchronous)
-        generator = torch.Generator().manual_seed(seed)
+        if owned:  # sized by the states, not the jobs left, so that a resumed run batches the same way
+            envs = make_vector_env(env_fn, min(num_envs, num_states), attempts, asynchronous)
+        generator = RowGenerators(envs.num_envs)
         threads = torch.get_num_threads()
         if isinstance(envs, gym.vector.AsyncVectorEnv):
             # Worker processes simulate meanwhile; torch's spinning intra-op threads would fight them.
             torch.set_num_threads(1)
         try:
+            check_observation_space(policy.config, envs.single_observation_space)
             with exploring(policy, exploration, generator) as sampling:
                 agent = PolicyAgent(policy, envs.num_envs, generator=generator, **sampling)
-                runner = _BatchRunner(envs, agent, seeds, attempts, provenance, store, done)
-                finished = runner.run(jobs, progress)
+                runner = _BatchRunner(envs, agent, seed, seeds, attempts, provenance, store, done)
+                finished = runner.run(jobs, progress, desc)
                 if timing is not None:
                     timing.update(policy_s=runner.policy_seconds, env_s=runner.env_seconds)
         finally:
             torch.set_num_threads(threads)
             if owned:
                 envs.close()
-    by_key = {(ep.initial_state_id, ep.attempt): ep for ep in previous + finished}
+    by_key = {ep.key: ep for ep in previous + finished}
     return [by_key[k] for k in sorted(by_key)]
 
 
 class _BatchRunner:
-    """Steps N workers together and hands out the jobs (initial states) as workers free up."""
+    """Steps N workers together; worker i plays the jobs (initial states) s with s mod N = i, in order."""
 
-    def __init__(self, envs, agent: PolicyAgent, seeds, attempts, provenance, store, done):
-        self.envs, self.agent, self.seeds, self.attempts = envs, agent, seeds, attempts
+    def __init__(self, envs, agent: PolicyAgent, seed: int, seeds, attempts, provenance, store, done):
+        self.envs, self.agent, self.seed, self.seeds, self.attempts = envs, agent, seed, seeds, attempts
         self.provenance, self.store, self.done = provenance, store, done
         n = envs.num_envs
         self.job = [-1] * n  # initial state each worker plays (−1: idle)
@@ -178,11 +185,11 @@ class _BatchRunner:
         self.trace: list[list] = [[] for _ in range(n)]
         self.policy_seconds = self.env_seconds = 0.0
 
-    def run(self, jobs: list[int], progress: bool) -> list[Episode]:
-        queue = list(jobs)
-        finished: list[Episode] = []
-        bar = tqdm(total=len(jobs) * self.attempts, desc="rollouts", disable=not progress, leave=False)
+    def run(self, jobs: list[int], progress: bool, desc: str) -> list[Episode]:
         n = self.envs.num_envs
+        queue = [[s for s in jobs if s % n == i] for i in range(n)]
+        finished: list[Episode] = []
+        bar = tqdm(total=len(jobs) * self.attempts, desc=desc, disable=not progress)
         obs = self._reset(np.ones(n, bool), queue)
         while any(j >= 0 for j in self.job):
             tick = time.perf_counter()
@@ -221,21 +228,22 @@ class _BatchRunner:
             attempt=self.attempt[i],
             metadata=dict(self.provenance),
         )
-        key = (episode.initial_state_id, episode.attempt)
-        if self.store is not None and key not in self.done:
+        if self.store is not None and episode.key not in self.done:
             self.store.append(episode)
-            self.done.add(key)
+            self.done.add(episode.key)
         self.attempt[i] += 1
         if self.attempt[i] == self.attempts:
             self.job[i] = -1  # this state is done; _reset hands out the next one
         return episode
 
-    def _reset(self, mask: np.ndarray, queue: list[int]):
+    def _reset(self, mask: np.ndarray, queue: list[list[int]]):
         seeds: list[int | None] = [None] * self.envs.num_envs
         for i in np.flatnonzero(mask):
-            if self.job[i] < 0 and queue:
-                self.job[i], self.attempt[i] = queue.pop(0), 0
+            if self.job[i] < 0 and queue[i]:
+                self.job[i], self.attempt[i] = queue[i].pop(0), 0
                 seeds[i] = self.seeds[self.job[i]]  # attempt 0: a new initial state
+            if self.job[i] >= 0:
+                self.agent.generator.seed(int(i), episode_seed(self.seed, self.job[i], self.attempt[i]))
             self.agent.reset(int(i))
         obs, infos = self.envs.reset(seed=seeds, options={"reset_mask": mask})
         for i in np.flatnonzero(mask):

@@ -7,13 +7,14 @@ the paper's Method ("Inter-demo selection") and its size-matched random control 
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Callable, Hashable, Sequence
+from typing import Callable, Hashable, Literal, Sequence
 
 import numpy as np
 
 from sime.episodes import Episode
 
 Selector = Callable[[Sequence[Episode]], list[Episode]]
+SelectionName = Literal["inter_demo", "successes", "random"]
 
 
 def successes() -> Selector:
@@ -84,6 +85,19 @@ def compose(*selectors: Selector) -> Selector:
         return kept
 
     return select
+
+
+def by_name(name: SelectionName, threshold: float = 0.5, reference: Sequence[Episode] = ()) -> Selector:
+    """The selections a run names: ``inter_demo`` (SR < θ), ``successes``, or ``random``: as many
+    successes, drawn at random, as SR < θ keeps of ``reference`` (the paper's Table III control)."""
+    if name == "inter_demo":
+        return inter_demo(threshold)
+    if name == "successes":
+        return successes()
+    if name == "random":
+        matched = len(inter_demo(threshold)(reference))
+        return compose(successes(), random_subset(min(matched, len(successes()(reference))), seed=0))
+    raise ValueError(f"selection must be one of inter_demo, successes, random; got {name!r}")
 
 
 def keep_mask(episodes: Sequence[Episode], selector: Selector) -> np.ndarray:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import warnings
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -81,6 +82,17 @@ def read_env_args(path: str | os.PathLike) -> dict[str, Any]:
     with h5py.File(path, "r") as f:
         raw = f["data"].attrs.get("env_args", "{}")
     return json.loads(raw)
+
+
+def count_episodes(path: str | os.PathLike) -> int:
+    """Episodes an :class:`EpisodeStore` at ``path`` holds (consolidated and parts), without opening it."""
+    path = Path(path)
+    count = 0
+    if path.exists():
+        with h5py.File(path, "r") as f:
+            count = len(_demo_names(f, None, path))
+    parts = path.with_name(path.name + ".parts")
+    return count + (len(list(parts.glob("*.hdf5"))) if parts.exists() else 0)
 
 
 def mask_names(path: str | os.PathLike) -> list[str]:
@@ -164,11 +176,6 @@ def _fsync(path: Path) -> None:
 EpisodeKey = tuple[int, int]
 
 
-def episode_key(ep: Episode) -> EpisodeKey:
-    """The identity of an episode inside one collection: (initial_state_id, attempt)."""
-    return ep.initial_state_id, ep.attempt
-
-
 class EpisodeStore:
     """An append-only episode collection that survives being killed at any moment.
 
@@ -194,17 +201,24 @@ class EpisodeStore:
         self._consolidated = read_hdf5(self.path) if self.path.exists() else []
         if self.path.exists() and not self.env_args:
             self.env_args = read_env_args(self.path)
-        self._keys = {episode_key(ep) for ep in self._consolidated}
+        self._keys = {ep.key for ep in self._consolidated}
         self._part_files: list[Path] = []
         self.parts.mkdir(parents=True, exist_ok=True)
         for leftover in self.parts.glob(".*.tmp"):
             leftover.unlink()  # an episode that was in flight when the writer died
         for part in sorted(self.parts.glob("*.hdf5")):
-            (ep,) = read_hdf5(part)
-            if episode_key(ep) in self._keys:
+            try:
+                (ep,) = read_hdf5(part)
+            except (ValueError, OSError) as err:  # a part damaged outside sime (disk full, a bad copy)
+                aside = part.with_suffix(".corrupt")
+                part.rename(aside)
+                warnings.warn(f"set aside unreadable episode part {part} as {aside.name} ({err}); "
+                              "its episode will be collected again", stacklevel=2)
+                continue
+            if ep.key in self._keys:
                 part.unlink()  # already consolidated before a kill removed the part
             else:
-                self._keys.add(episode_key(ep))
+                self._keys.add(ep.key)
                 self._part_files.append(part)
 
     def __contains__(self, key: EpisodeKey) -> bool:
@@ -217,7 +231,7 @@ class EpisodeStore:
         return set(self._keys)
 
     def append(self, episode: Episode) -> None:
-        key = episode_key(episode)
+        key = episode.key
         if key in self._keys:
             raise ValueError(f"{self.path} already holds the episode of initial state {key[0]}, attempt {key[1]}")
         number = int(self._part_files[-1].stem) + 1 if self._part_files else 0

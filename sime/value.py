@@ -23,7 +23,18 @@ from sime.selection import Selector
 
 @dataclasses.dataclass
 class IQLConfig:
-    """IQL settings; the defaults are the authors' released configuration for Can."""
+    """IQL settings; the defaults are the authors' released configuration for Can.
+
+    Args:
+        expectile: τ of the expectile regression of V against Q.
+        discount: γ of the Bellman target.
+        target_update: Polyak rate of the target Q networks.
+        hidden: hidden layer widths of the Q and V networks.
+        iterations: gradient steps.
+        batch_size: transitions per step.
+        lr: Adam learning rate.
+        seed: seed of initialization and batch sampling.
+    """
 
     expectile: float = 0.7
     discount: float = 1.0
@@ -198,8 +209,8 @@ def mask_segments(annotations: Mapping[tuple[int, int], Sequence[tuple[int, int]
 
     def select(episodes: Sequence[Episode]) -> list[Episode]:
         return [
-            ep.replace(mask=frame_mask(len(ep), annotations[(ep.initial_state_id, ep.attempt)]))
-            if (ep.initial_state_id, ep.attempt) in annotations else ep
+            ep.replace(mask=frame_mask(len(ep), annotations[ep.key]))
+            if ep.key in annotations else ep
             for ep in episodes
         ]
 

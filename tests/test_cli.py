@@ -63,3 +63,77 @@ def test_paper_protocol_validates_its_overrides_before_any_work(tmp_path, capsys
     out = tmp_path / "run"
     assert main(["improve", "--protocol", "paper", "--task", "Lift", "--out", str(out), "--set", '{"collect_attempts": 0}']) == 2
     assert "collect_attempts" in capsys.readouterr().err and not out.exists()
+
+
+def _full_robomimic_file(path):
+    """A robomimic-style Lift file that carries more keys than the evaluation env gives, as real ones do."""
+    import numpy as np
+
+    from sime import Episode
+    from sime.envs import make_env
+    from sime.storage import write_hdf5
+
+    env = make_env("Lift")
+    spaces = dict(env.observation_space.spaces)
+    env.close()
+    rng = np.random.default_rng(0)
+    extra = {"robot0_joint_pos": (7,), "robot0_eef_vel_ang": (3,)}
+    shapes = {**{k: s.shape for k, s in spaces.items()}, **extra}
+    eps = [Episode({k: rng.normal(size=(30, *shape)) for k, shape in shapes.items()}, rng.uniform(-1, 1, (30, 7)),
+                   success=True, initial_state_id=i) for i in range(2)]
+    write_hdf5(path, eps, env_args={"env_name": "Lift", "type": 1, "env_kwargs": {}})
+    return list(spaces)
+
+
+TINY = '{"down_dims": [8, 16], "step_embed_dim": 8, "horizon": 8, "n_action_steps": 4}'
+
+
+def test_train_reads_the_task_keys_of_a_full_robomimic_file_and_eval_checks_the_task(tmp_path, capsys):
+    pytest.importorskip("robosuite")
+    from sime.diffusion.train import checkpoint_metadata
+
+    keys = _full_robomimic_file(tmp_path / "lift.hdf5")
+    ckpt = tmp_path / "p.pt"
+    assert main(["train", str(tmp_path / "lift.hdf5"), "-o", str(ckpt), "--iterations", "2", "--policy", TINY]) == 0
+    meta = checkpoint_metadata(ckpt)
+    assert meta["task"] == "Lift" and list(meta["obs_keys"]) == keys
+    capsys.readouterr()
+    assert main(["train", str(tmp_path / "lift.hdf5"), "-o", str(ckpt), "--iterations", "1"]) == 0
+    assert "already trained for 2 iterations (asked: 1); nothing to do" in capsys.readouterr().out
+    assert main(["eval", str(ckpt), "reach-v3", "--states", "1", "--attempts", "1"]) == 2
+    assert "was trained on Lift, not reach-v3" in capsys.readouterr().err
+
+
+def test_eval_of_a_policy_reading_keys_the_env_lacks_says_which(tmp_path, capsys):
+    pytest.importorskip("robosuite")
+    _full_robomimic_file(tmp_path / "lift.hdf5")
+    ckpt = tmp_path / "all.pt"
+    keys = "robot0_eef_pos,robot0_eef_vel_ang"
+    assert main(["train", str(tmp_path / "lift.hdf5"), "-o", str(ckpt), "--iterations", "2", "--policy", TINY,
+                 "--obs-keys", keys]) == 0
+    capsys.readouterr()
+    args = ["eval", str(ckpt), "sime/Lift-v0", "--states", "1", "--attempts", "1", "--num-envs", "1"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "missing ['robot0_eef_vel_ang']" in err and "Traceback" not in err
+
+
+def test_ctrl_c_says_how_to_resume(tmp_path, capsys, monkeypatch):
+    import sime.cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sime.cli, "cmd_improve", interrupted)
+    assert main(["improve", "--out", str(tmp_path)]) == 130  # the parser holds the patched function
+    assert "rerun the same command to resume" in capsys.readouterr().err
+
+
+def test_status_shows_how_far_a_run_got(tmp_path, capsys):
+    from sime.config import ImproveConfig
+    from sime.loop import ImproveRun
+
+    ImproveRun(ImproveConfig(seeds=(0, 1)), tmp_path, progress=False)
+    assert main(["status", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert "seed 1 round 1 sime" in text and "policy 0/1000 steps, eval 0/50" in text and "not finished" in text

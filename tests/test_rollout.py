@@ -12,7 +12,9 @@ pytest.importorskip("metaworld")
 
 from sime import DiffusionPolicy, ExplorationSampler  # noqa: E402
 from sime.envs import make_env  # noqa: E402
-from sime.loop import ImproveConfig, run_improve, success_summary  # noqa: E402
+from sime.config import ImproveConfig  # noqa: E402
+from sime.loop import run_improve  # noqa: E402
+from sime.metrics import success_summary  # noqa: E402
 from sime.report import comparison_table, write_report  # noqa: E402
 from sime.rollout import Exploration, collect, exploring  # noqa: E402
 from sime.storage import EpisodeStore, read_hdf5  # noqa: E402
@@ -34,7 +36,7 @@ def test_collect_tags_attempts_and_resumes(policy, tmp_path):
                        exploration=Exploration("modal", noise_scale=0.5), metadata={"round": 0})
     assert [(e.initial_state_id, e.attempt) for e in episodes] == [(s, a) for s in range(3) for a in range(2)]
     assert all(len(e) == 24 and e.actions.shape == (24, 4) for e in episodes)
-    assert episodes[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.5, "noise_units": "normalized",
+    assert episodes[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.5, "noise_units": "raw",
                                                     "schedule": "annealed"}
     # attempts of one state start identically; different states do not
     first = [e.observations["obs"][0] for e in episodes]
@@ -42,6 +44,35 @@ def test_collect_tags_attempts_and_resumes(policy, tmp_path):
     again = collect(policy, ENV, num_states=3, attempts=2, seed=5, store=EpisodeStore(tmp_path / "eps.hdf5"), progress=False)
     assert [np.array_equal(a.actions, b.actions) for a, b in zip(episodes, again)] == [True] * 6
     assert len(read_hdf5(EpisodeStore(tmp_path / "eps.hdf5").consolidate())) == 6
+
+
+class _InterruptedStore(EpisodeStore):
+    """A real store that raises KeyboardInterrupt once it holds ``limit`` new episodes, as Ctrl-C would."""
+
+    def __init__(self, path, limit):
+        super().__init__(path)
+        self.limit = limit
+
+    def append(self, episode):
+        super().append(episode)
+        self.limit -= 1
+        if self.limit == 0:
+            raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("exploration", [Exploration("modal", noise_scale=0.5, noise_units="normalized"),
+                                         Exploration("ddim", eta=1.0)])
+def test_killed_and_resumed_collection_equals_an_uninterrupted_one(policy, tmp_path, exploration):
+    run = partial(collect, policy, ENV, 5, 2, exploration, 3, num_envs=2, progress=False)
+    whole = run(EpisodeStore(tmp_path / "whole.hdf5"))
+    with pytest.raises(KeyboardInterrupt):
+        run(_InterruptedStore(tmp_path / "cut.hdf5", limit=3))
+    assert len(EpisodeStore(tmp_path / "cut.hdf5").keys()) == 3
+    resumed = run(EpisodeStore(tmp_path / "cut.hdf5"))
+    assert [e.key for e in resumed] == [e.key for e in whole]
+    for a, b in zip(whole, resumed):
+        assert np.array_equal(a.actions, b.actions) and np.array_equal(a.observations["obs"], b.observations["obs"])
+    assert len({e.actions.tobytes() for e in whole}) == len(whole)  # the noise differs between attempts
 
 
 def test_vector_and_single_env_rollouts_see_the_same_initial_states(policy):

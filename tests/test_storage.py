@@ -113,6 +113,20 @@ def test_store_consolidates_and_refuses_duplicates(tmp_path):
     assert read_env_args(store.consolidate())["env_name"] == "Lift"
 
 
+def test_a_truncated_part_is_set_aside_and_does_not_block_the_resume(tmp_path):
+    eps = unique_keyed([Episode({"o": np.full((3, 1), i)}, np.zeros((3, 1))) for i in range(3)])
+    store = EpisodeStore(tmp_path / "run.hdf5")
+    store.extend(eps)
+    damaged = sorted(store.parts.glob("*.hdf5"))[1]
+    damaged.write_bytes(damaged.read_bytes()[:100])
+    with pytest.warns(UserWarning, match="set aside unreadable episode part"):
+        reopened = EpisodeStore(tmp_path / "run.hdf5")
+    assert reopened.keys() == {eps[0].key, eps[2].key}
+    reopened.append(eps[1])  # the lost episode is collected again
+    assert len(read_hdf5(reopened.consolidate())) == 3
+    assert damaged.with_suffix(".corrupt").exists()
+
+
 WRITER = textwrap.dedent(
     """
     import sys, time
@@ -158,4 +172,4 @@ def test_sigkill_mid_collection_loses_nothing_completed_and_resumes(tmp_path):
     assert finished.stdout.strip().endswith("done"), finished.stderr
     final = read_hdf5(path)
     assert sorted(int(ep.actions[0, 0]) for ep in final) == list(range(total))
-    assert len({(ep.initial_state_id, ep.attempt) for ep in final}) == total
+    assert len({ep.key for ep in final}) == total

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from typing import Mapping, Sequence
 
+import gymnasium as gym
 import numpy as np
 import torch
 
 from sime.diffusion.policy import DiffusionPolicy
+from sime.rng import Generator, RowGenerators
 
 
 def flatten_obs(obs: np.ndarray | Mapping[str, np.ndarray], keys: Sequence[str] | None) -> np.ndarray:
@@ -19,19 +21,39 @@ def flatten_obs(obs: np.ndarray | Mapping[str, np.ndarray], keys: Sequence[str] 
     return np.asarray(obs, np.float32)
 
 
+def check_observation_space(config, space: gym.Space) -> None:
+    """Raise ``ValueError`` unless observations from ``space`` give the policy's ``obs_dim`` inputs
+    (its ``obs_keys`` in a dict space), so a mismatched checkpoint fails before any rollout."""
+    if isinstance(space, gym.spaces.Dict):
+        missing = [k for k in config.obs_keys or () if k not in space.spaces]
+        if config.obs_keys is None or missing:
+            raise ValueError(f"the policy reads observation keys {list(config.obs_keys or [])} but the env gives "
+                             f"{list(space.spaces)} (missing {missing}); train on the env's keys "
+                             "(`sime train --obs-keys`) or evaluate on the task the policy was trained for")
+        size = sum(int(np.prod(space.spaces[k].shape)) for k in config.obs_keys)
+    else:
+        size = int(np.prod(space.shape))
+    if size != config.obs_dim:
+        raise ValueError(f"the policy takes {config.obs_dim} observation dims but the env gives {size}")
+
+
 class PolicyAgent:
     """Keeps each environment's observation history and action queue for a :class:`DiffusionPolicy`.
 
     ``act(obs)`` takes the current observations of all N environments and returns one
-    action each; the environments whose queue ran empty are batched into one
-    ``predict_action`` call. ``reset(i)`` starts a new episode in environment ``i``:
+    action each; when any queue runs empty, one ``predict_action`` call over all N rows refills
+    the empty ones. The batch is always all N rows, each environment in its own row, because a
+    row's result is then bit-identical whatever the other rows hold (a smaller batch rounds
+    differently); with :class:`~sime.rng.RowGenerators` only the refilled rows draw noise, so
+    each episode's samples depend on its own stream alone. ``reset(i)`` starts a new episode in environment ``i``:
     its history is refilled with copies of the next observation (as in training, where the
     first window repeats the first step) and its queue cleared.
 
     Args:
         policy: the policy (its ``model`` may be wrapped in an ExplorationSampler).
         num_envs: N.
-        generator: makes the policy's sampling reproducible.
+        generator: makes the policy's sampling reproducible; :class:`~sime.rng.RowGenerators`
+            (one per environment) makes each environment's samples independent of the others'.
         eta: DDIM η at sampling (1 = "Diffusion Randomness").
         action_noise_std: "Action-level Noise" baseline, in env units.
     """
@@ -40,12 +62,14 @@ class PolicyAgent:
         self,
         policy: DiffusionPolicy,
         num_envs: int,
-        generator: torch.Generator | None = None,
+        generator: Generator = None,
         eta: float = 0.0,
         action_noise_std: float = 0.0,
     ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be positive, got {num_envs}")
+        if isinstance(generator, RowGenerators) and len(generator) != num_envs:
+            raise ValueError(f"{len(generator)} row generators for {num_envs} environments")
         self.policy = policy
         self.num_envs = num_envs
         self.generator = generator
@@ -70,12 +94,12 @@ class PolicyAgent:
         self._history[self._fresh] = flat[self._fresh, None, :]
         self._history[~self._fresh] = np.concatenate([self._history[~self._fresh, 1:], flat[~self._fresh, None]], axis=1)
         self._fresh[:] = False
-        need = np.flatnonzero(self._left == 0)
-        if len(need):
-            chunk = self.policy.predict_action(
-                torch.from_numpy(self._history[need]), self.generator, self.eta, self.action_noise_std
-            )
-            self._queue[need] = chunk.numpy()
+        need = self._left == 0
+        if need.any():
+            if isinstance(self.generator, RowGenerators):
+                self.generator.active = need
+            chunk = self.policy.predict_action(torch.from_numpy(self._history), self.generator, self.eta, self.action_noise_std)
+            self._queue[need] = chunk.numpy()[need]
             self._left[need] = self.policy.config.n_action_steps
             self.policy_calls += 1
         actions = self._queue[np.arange(self.num_envs), self.policy.config.n_action_steps - self._left]

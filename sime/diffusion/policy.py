@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from typing import Any, Literal, Sequence
 
 import torch
 from torch import nn
@@ -12,13 +12,32 @@ from sime.diffusion.mlp import MLPDenoiser
 from sime.diffusion.scheduler import DDIMSampler
 from sime.diffusion.unet import ConditionalUnet1D
 from sime.exploration import add_action_noise
+from sime.rng import Generator, randn
 
 
 @dataclasses.dataclass
 class DiffusionPolicyConfig:
-    """Sizes of the reference policy. Defaults are measured CPU defaults (benchmarks/policy_speed.py);
-    ``down_dims=(256, 512, 1024)`` is the paper-sized U-Net. ``denoiser="mlp"`` swaps the U-Net for
-    :class:`~sime.diffusion.mlp.MLPDenoiser` (``mlp_width``, ``mlp_depth``) behind the same call."""
+    """Sizes of the reference policy. Defaults are measured CPU defaults (benchmarks/policy_speed.py).
+
+    Args:
+        obs_dim: size of one observation step (read from the data).
+        action_dim: size of one action (read from the data).
+        horizon: H, actions predicted per chunk.
+        n_obs_steps: observation steps the denoiser is conditioned on.
+        n_action_steps: actions of each chunk executed open-loop.
+        down_dims: U-Net channel widths; (256, 512, 1024) is the paper's size.
+        kernel_size: U-Net convolution width.
+        n_groups: U-Net group-norm groups.
+        step_embed_dim: size of the diffusion-step embedding.
+        num_train_timesteps: K, the diffusion steps of training.
+        num_inference_steps: DDIM steps at inference.
+        clip_sample: clip the predicted x0 to [−1, 1].
+        obs_keys: observation keys the policy reads, in order; null: every key of the data.
+        denoiser: unet (Chi et al.'s 1-D U-Net) or mlp (:class:`~sime.diffusion.mlp.MLPDenoiser`,
+            behind the same call).
+        mlp_width: hidden width of the MLP denoiser.
+        mlp_depth: residual blocks of the MLP denoiser.
+    """
 
     obs_dim: int
     action_dim: int
@@ -33,7 +52,7 @@ class DiffusionPolicyConfig:
     num_inference_steps: int = 20
     clip_sample: bool = True
     obs_keys: tuple[str, ...] | None = None
-    denoiser: str = "unet"
+    denoiser: Literal["unet", "mlp"] = "unet"
     mlp_width: int = 256
     mlp_depth: int = 4
 
@@ -60,8 +79,9 @@ class DiffusionPolicyConfig:
 
     @classmethod
     def for_episodes(cls, episodes: Sequence[Any], **settings: Any) -> "DiffusionPolicyConfig":
-        """The config for training on ``episodes``: their observation keys and sizes, plus ``settings``."""
-        keys = tuple(episodes[0].obs_keys)
+        """The config for training on ``episodes``: their sizes, their observation keys unless
+        ``settings`` names ``obs_keys``, and the other ``settings``."""
+        keys = tuple(settings.pop("obs_keys", None) or episodes[0].obs_keys)
         obs_dim = episodes[0].obs_array(keys).shape[1]
         return cls(obs_dim=obs_dim, action_dim=episodes[0].actions.shape[1], obs_keys=keys, **settings)
 
@@ -171,12 +191,12 @@ class DiffusionPolicy(nn.Module):
 
     @torch.inference_mode()
     def sample_chunk(
-        self, obs: torch.Tensor, generator: torch.Generator | None = None, eta: float = 0.0
+        self, obs: torch.Tensor, generator: Generator = None, eta: float = 0.0
     ) -> torch.Tensor:
         """The full denoised chunk (B, horizon, action_dim) in normalized units."""
         cond = self.encode(obs.to(self.obs_normalizer.scale.dtype))
         shape = (obs.shape[0], self.config.horizon, self.config.action_dim)
-        x = torch.randn(shape, generator=generator, dtype=cond.dtype, device=cond.device)  # a^K ~ N(0, I)
+        x = randn(shape, generator, cond.dtype, cond.device)  # a^K ~ N(0, I)
         for index, k in enumerate(self.scheduler.timesteps.tolist()):
             eps = self.model(x, k, global_cond=cond)  # ε_θ(a^k, z, k) (paper, Eq. for ε_t^k)
             x = self.scheduler.step(index, eps, x, eta=eta, generator=generator)
@@ -185,7 +205,7 @@ class DiffusionPolicy(nn.Module):
     def predict_action(
         self,
         obs: torch.Tensor,
-        generator: torch.Generator | None = None,
+        generator: Generator = None,
         eta: float = 0.0,
         action_noise_std: float = 0.0,
     ) -> torch.Tensor:

@@ -11,6 +11,8 @@ import math
 
 import torch
 
+from sime.rng import Generator, randn
+
 
 def squared_cosine_betas(num_train_timesteps: int, max_beta: float = 0.999) -> torch.Tensor:
     """β_k from ᾱ(s) = cos²((s + 0.008)/1.008 · π/2) (Nichol & Dhariwal; diffusers "squaredcos_cap_v2")."""
@@ -73,7 +75,7 @@ class DDIMSampler:
         sample: torch.Tensor,
         eta: float = 0.0,
         noise: torch.Tensor | None = None,
-        generator: torch.Generator | None = None,
+        generator: Generator = None,
     ) -> torch.Tensor:
         """One DDIM step from ``self.timesteps[index]`` to the next; η = 1 is "Diffusion Randomness"."""
         # x̂_0 = (x_k − √(1−ᾱ_k) ε̂) / √ᾱ_k  (DDIM Eq. 12, "predicted x_0")
@@ -86,6 +88,6 @@ class DDIMSampler:
         prev = self._sqrt_ab_prev[index] * x0 + direction
         if eta > 0:
             if noise is None:
-                noise = torch.randn(sample.shape, generator=generator, dtype=sample.dtype, device=sample.device)
+                noise = randn(sample.shape, generator, sample.dtype, sample.device)
             prev = prev + sigma * noise
         return prev

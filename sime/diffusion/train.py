@@ -18,7 +18,21 @@ from sime.diffusion.policy import DiffusionPolicy, DiffusionPolicyConfig, descri
 
 @dataclasses.dataclass
 class TrainConfig:
-    """Optimization settings. The paper fixes the iteration count so that arms get equal compute."""
+    """Optimization settings. The paper fixes the iteration count so that arms get equal compute.
+
+    Args:
+        iterations: gradient steps (the released code: 100,000).
+        batch_size: windows per step.
+        lr: peak AdamW learning rate, reached after the warm-up and cosine-decayed to 0.
+        betas: AdamW β1, β2.
+        weight_decay: AdamW weight decay.
+        warmup: linear warm-up steps.
+        grad_clip: gradient-norm clip.
+        ema_power: power of the EMA decay warm-up 1 − (1 + step)^−power.
+        ema_max_decay: cap of the EMA decay.
+        seed: seed of batch sampling and diffusion noise.
+        checkpoint_every: steps between checkpoints (a killed run resumes from the last).
+    """
 
     iterations: int = 2000
     batch_size: int = 64
@@ -65,6 +79,8 @@ def train(
     checkpoint: str | os.PathLike | None = None,
     progress: bool = True,
     snapshots: Sequence[int] = (),
+    metadata: dict[str, Any] | None = None,
+    desc: str = "train",
 ) -> DiffusionPolicy:
     """Train ``policy`` in place and return its EMA copy (the one to evaluate).
 
@@ -72,7 +88,8 @@ def train(
     which is written every ``checkpoint_every`` iterations and at the end; an existing
     checkpoint is resumed from, so a killed run continues where it stopped. At each step
     count in ``snapshots`` a copy is also kept beside it (:func:`snapshot_path`), for a
-    success-against-training-length curve.
+    success-against-training-length curve. ``metadata`` (JSON values, e.g. the task) is saved
+    in the checkpoint, for :func:`checkpoint_metadata`. ``desc`` labels the progress bar.
     """
     config = config or TrainConfig()
     torch.manual_seed(config.seed)
@@ -87,7 +104,7 @@ def train(
         policy.fit_normalizers(dataset.all_observations, dataset.all_actions)
         ema.load_state_dict(policy.state_dict())
     policy.train()
-    bar = tqdm(total=config.iterations, initial=step, desc="train", disable=not progress, leave=False)
+    bar = tqdm(total=config.iterations, initial=step, desc=desc, disable=not progress)
     while step < config.iterations:
         indices = torch.randint(0, len(dataset), (config.batch_size,), generator=generator)
         obs, actions, weights, mask = dataset.batch(indices)
@@ -103,9 +120,10 @@ def train(
         if step % 50 == 0:
             bar.set_postfix(loss=f"{loss.item():.4f}")
         if checkpoint is not None and (step % config.checkpoint_every == 0 or step == config.iterations):
-            save_checkpoint(checkpoint, policy, ema, optimizer, scheduler, generator, step, config)
+            save_checkpoint(checkpoint, policy, ema, optimizer, scheduler, generator, step, config, metadata)
         if checkpoint is not None and step in snapshots:
-            save_checkpoint(snapshot_path(checkpoint, step), policy, ema, optimizer, scheduler, generator, step, config)
+            save_checkpoint(snapshot_path(checkpoint, step), policy, ema, optimizer, scheduler, generator, step, config,
+                            metadata)
     bar.close()
     return ema.eval()
 
@@ -123,7 +141,7 @@ def _update_ema(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> N
     torch._foreach_lerp_(ema_params, params, 1.0 - decay)
 
 
-def save_checkpoint(path, policy, ema, optimizer, scheduler, generator, step, train_config) -> None:
+def save_checkpoint(path, policy, ema, optimizer, scheduler, generator, step, train_config, metadata=None) -> None:
     """Atomically write config, weights, EMA weights (with normalizers), optimizer and RNG state."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -137,6 +155,7 @@ def save_checkpoint(path, policy, ema, optimizer, scheduler, generator, step, tr
         "generator": generator.get_state(),
         "torch_rng": torch.get_rng_state(),
         "step": step,
+        "metadata": dict(metadata or {}),
     }
     tmp = path.with_name(f".{path.name}.tmp")
     torch.save(payload, tmp)
@@ -164,6 +183,14 @@ def load_policy(path: str | os.PathLike, config: DiffusionPolicyConfig | None = 
     policy = DiffusionPolicy(saved)
     policy.load_state_dict(payload["ema" if ema else "model"])
     return policy.eval()
+
+
+def checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
+    """What a checkpoint records besides weights: ``step``, the ``train`` settings, the policy's
+    ``obs_keys``, and the ``metadata`` it was trained with (``task`` for sime's own)."""
+    payload = _load(Path(path))
+    return {"step": int(payload["step"]), "train": payload["train_config"],
+            "obs_keys": payload["policy_config"].get("obs_keys"), **payload.get("metadata", {})}
 
 
 def _load(path: Path) -> dict[str, Any]:

@@ -11,12 +11,37 @@ Importing this module registers gymnasium ids (the simulators themselves load on
 
 from __future__ import annotations
 
+import difflib
+
 import gymnasium as gym
 
 from sime.envs.metaworld import MAX_EPISODE_STEPS, MetaWorldEnv, task_names
 from sime.envs.robomimic import TASKS, RobomimicEnv, low_dim_keys
 
-__all__ = ["MetaWorldEnv", "RobomimicEnv", "env_id", "low_dim_keys", "make_env", "register_envs", "task_names"]
+__all__ = ["MetaWorldEnv", "RobomimicEnv", "all_tasks", "canonical_task", "env_id", "low_dim_keys", "make_env",
+           "register_envs", "task_names"]
+
+
+def all_tasks() -> list[str]:
+    """Every task name: the RoboMimic tasks, then Meta-World's (when installed)."""
+    try:
+        names = task_names()
+    except ImportError:  # Meta-World is an optional extra
+        names = []
+    return list(TASKS) + list(names)
+
+
+def canonical_task(name: str) -> str:
+    """The task name for ``name``, which may also be its registered id (``sime/Lift-v0``,
+    ``sime/MetaWorld-reach-v3``, with or without the ``sime.envs:`` prefix)."""
+    tasks = all_tasks()
+    bare = name.removeprefix("sime.envs:").removeprefix("sime/").removeprefix("MetaWorld-")
+    bare = bare.removesuffix("-v0") if bare.removesuffix("-v0") in TASKS else bare
+    if bare in tasks:
+        return bare
+    close = difflib.get_close_matches(bare, tasks, n=3, cutoff=0.6) or difflib.get_close_matches(bare.lower(), tasks, n=3)
+    hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else "; `sime tasks` lists them"
+    raise ValueError(f"unknown task {name!r}{hint}")
 
 
 def env_id(task: str) -> str:
@@ -32,19 +57,15 @@ def register_envs() -> None:
     for task, spec in TASKS.items():
         if env_id(task) not in gym.registry:
             gym.register(env_id(task), "sime.envs.robomimic:RobomimicEnv", max_episode_steps=spec.horizon, kwargs={"task": task})
-    try:
-        names = task_names()
-    except ImportError:  # Meta-World is an optional extra
-        names = []
-    for task in names:
+    for task in all_tasks()[len(TASKS):]:
         if env_id(task) not in gym.registry:
             gym.register(env_id(task), "sime.envs.metaworld:MetaWorldEnv", max_episode_steps=MAX_EPISODE_STEPS, kwargs={"task": task})
 
 
 def make_env(task: str, **kwargs) -> gym.Env:
-    """``gym.make`` by task name, with registration done."""
+    """``gym.make`` by task name (or registered id), with registration done."""
     register_envs()
-    return gym.make(env_id(task), **kwargs)
+    return gym.make(env_id(canonical_task(task)), **kwargs)
 
 
 register_envs()

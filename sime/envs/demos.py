@@ -108,6 +108,18 @@ def env_args_for(task: str) -> dict[str, Any]:
     return {"env_name": task, "type": "metaworld", "env_kwargs": {}, "sime_task": task}
 
 
+def task_from_env_args(env_args: dict[str, Any]) -> str | None:
+    """The task a robomimic file was recorded on: sime's own tag, or robomimic's ``env_name``
+    (``PickPlaceCan`` → ``Can``); None when the file does not say."""
+    from sime.envs.robomimic import TASKS
+
+    if env_args.get("sime_task"):
+        return env_args["sime_task"]
+    by_env_name = {spec.env_name: task for task, spec in TASKS.items()}
+    name = env_args.get("env_name")
+    return by_env_name.get(name, name if env_args.get("type") == "metaworld" else None)
+
+
 def write_demos(
     task: str, count: int, path: str | os.PathLike, seed: int = 0, progress: bool = True, strategies: str = "by_state"
 ) -> Path:

@@ -1,0 +1,58 @@
+"""Outcome statistics of a set of episodes: success rate and how it spreads over initial states."""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from sime.episodes import Episode
+
+
+def success_summary(episodes: Sequence[Episode]) -> dict[str, Any]:
+    """Success rate over all attempts, and per-state success counts (for the diversity analysis)."""
+    per_state: dict[int, list[int]] = {}
+    for ep in episodes:
+        per_state.setdefault(ep.initial_state_id, []).append(int(ep.success))
+    counts = [sum(v) for _, v in sorted(per_state.items())]
+    attempts = max((len(v) for v in per_state.values()), default=0)
+    return {
+        "success_rate": float(np.mean([ep.success for ep in episodes])) if episodes else 0.0,
+        "episodes": len(episodes),
+        "states": len(per_state),
+        "attempts": attempts,
+        "per_state_successes": counts,
+        "all_success": float(np.mean([c == attempts for c in counts])) if counts else 0.0,
+        "all_failure": float(np.mean([c == 0 for c in counts])) if counts else 0.0,
+    }
+
+
+def outcome_matrix(episodes: Sequence[Episode], states: int, attempts: int) -> np.ndarray:
+    """(states, attempts) 0/1 outcomes of a collection numbered 0..states−1 × 0..attempts−1."""
+    out = np.zeros((states, attempts))
+    for ep in episodes:
+        out[ep.key] = ep.success
+    return out
+
+
+def outcome_stats(per_state: np.ndarray) -> dict[str, Any]:
+    """Diversity statistics of a (states, trials) 0/1 outcome matrix (the paper's success-distribution
+    figure, plus the intra-class correlation ICC(1) of a one-way ANOVA: 1 = the state decides the
+    outcome, 0 = attempts are coin flips)."""
+    states, trials = per_state.shape
+    counts = per_state.sum(1)
+    means = per_state.mean(1)
+    grand = per_state.mean()
+    msb = trials * ((means - grand) ** 2).sum() / max(states - 1, 1)  # between-state mean square
+    msw = ((per_state - means[:, None]) ** 2).sum() / (states * (trials - 1))  # within-state mean square
+    denominator = msb + (trials - 1) * msw
+    return {
+        "success_rate": float(grand),
+        "all_or_nothing": float(np.mean((counts == 0) | (counts == trials))),
+        "never_solved": float(np.mean(counts == 0)),
+        "always_solved": float(np.mean(counts == trials)),
+        "icc": float((msb - msw) / denominator) if denominator > 0 else float("nan"),
+        # the all-or-nothing share that independent coin flips at this success rate would give
+        "all_or_nothing_if_independent": float(grand**trials + (1 - grand) ** trials),
+        "histogram": np.bincount(counts.astype(int), minlength=trials + 1).tolist(),
+    }
