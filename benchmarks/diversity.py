@@ -28,12 +28,14 @@ import argparse
 import json
 import sys
 import time
+import typing
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from sime.config import DemoStrategies
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
 from sime.diffusion.train import snapshot_path
 from sime.envs import make_env
@@ -67,8 +69,13 @@ class Study:
         self.work.mkdir(parents=True, exist_ok=True)
         policy = {"denoiser": args.denoiser} if args.denoiser != "unet" else {}
         self.config = paper_config(
-            args.task, {"demos": args.demos, "train": {"iterations": args.iterations}, "policy": policy,
-                        "max_episode_steps": args.max_episode_steps}
+            args.task,
+            {
+                "demos": args.demos,
+                "train": {"iterations": args.iterations},
+                "policy": policy,
+                "max_episode_steps": args.max_episode_steps,
+            },
         )
         self.env_fn = partial(make_env, args.task, terminate_on_success=True, max_episode_steps=self.config.max_episode_steps)
         self.envs = None
@@ -87,8 +94,13 @@ class Study:
             config = DiffusionPolicyConfig.for_episodes(demos, **self.config.policy)
             torch.manual_seed(0)
             start = time.perf_counter()
-            train(DiffusionPolicy(config), WindowDataset(demos, config.n_obs_steps, config.horizon, config.obs_keys),
-                  self.config.train, path, snapshots=self.args.curve)
+            train(
+                DiffusionPolicy(config),
+                WindowDataset(demos, config.n_obs_steps, config.horizon, config.obs_keys),
+                self.config.train,
+                path,
+                snapshots=self.args.curve,
+            )
             self.record({"train_seconds": time.perf_counter() - start})
         return path
 
@@ -98,8 +110,17 @@ class Study:
             self.envs = make_vector_env(self.env_fn, self.args.num_envs, max(self.args.trials, self.args.curve_trials))
         store = EpisodeStore(self.work / f"{name}.hdf5")
         start = time.perf_counter()
-        episodes = collect(load_policy(policy_path), self.env_fn, states, trials, exploration, seed, store,
-                           num_envs=self.args.num_envs, envs=self.envs)
+        episodes = collect(
+            load_policy(policy_path),
+            self.env_fn,
+            states,
+            trials,
+            exploration,
+            seed,
+            store,
+            num_envs=self.args.num_envs,
+            envs=self.envs,
+        )
         store.consolidate()
         return outcome_matrix(episodes, states, trials), time.perf_counter() - start
 
@@ -109,10 +130,18 @@ class Study:
             path = snapshot_path(policy_path, step)
             if not path.exists():
                 continue
-            outcomes, seconds = self.rollouts(path, f"curve_step{step}", Exploration(), CURVE_SEED,
-                                              self.args.curve_states, self.args.curve_trials)
-            rows.append({"step": step, "success_rate": float(outcomes.mean()), "states": self.args.curve_states,
-                         "trials": self.args.curve_trials, "seconds": seconds})
+            outcomes, seconds = self.rollouts(
+                path, f"curve_step{step}", Exploration(), CURVE_SEED, self.args.curve_states, self.args.curve_trials
+            )
+            rows.append(
+                {
+                    "step": step,
+                    "success_rate": float(outcomes.mean()),
+                    "states": self.args.curve_states,
+                    "trials": self.args.curve_trials,
+                    "seconds": seconds,
+                }
+            )
             print(json.dumps(rows[-1]), flush=True)
         self.record({"training_curve": rows})
 
@@ -122,12 +151,22 @@ class Study:
             self.curve(policy_path)
         settings = exploration_settings()
         for name in self.args.settings:
-            outcomes, seconds = self.rollouts(policy_path, name, settings[name], COLLECTION_SEED, self.args.states, self.args.trials)
-            record = {"task": self.args.task, "demo_strategies": self.args.demo_strategies, "setting": name,
-                      "exploration": settings[name].describe(),
-                      "states": self.args.states, "trials": self.args.trials, **outcome_stats(outcomes),
-                      "seconds": seconds, "denoiser": self.args.denoiser, "demos": self.config.demos,
-                      "train_steps": self.config.train.iterations}
+            outcomes, seconds = self.rollouts(
+                policy_path, name, settings[name], COLLECTION_SEED, self.args.states, self.args.trials
+            )
+            record = {
+                "task": self.args.task,
+                "demo_strategies": self.args.demo_strategies,
+                "setting": name,
+                "exploration": settings[name].describe(),
+                "states": self.args.states,
+                "trials": self.args.trials,
+                **outcome_stats(outcomes),
+                "seconds": seconds,
+                "denoiser": self.args.denoiser,
+                "demos": self.config.demos,
+                "train_steps": self.config.train.iterations,
+            }
             add_summary(record)
             print(json.dumps({k: v for k, v in record.items() if k != "exploration"}), flush=True)
         if self.envs is not None:
@@ -167,8 +206,11 @@ def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int) -> No
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in json.loads((OUT / "summary.json").read_text())
-            if [r[k] for k in RUN_KEY] == [task, demo_strategies, denoiser, train_steps]]
+    rows = [
+        r
+        for r in json.loads((OUT / "summary.json").read_text())
+        if [r[k] for k in RUN_KEY] == [task, demo_strategies, denoiser, train_steps]
+    ]
     order = list(exploration_settings())
     rows.sort(key=lambda r: order.index(r["setting"]) if r["setting"] in order else len(order))
     fig, axes = plt.subplots(1, len(rows) + 1, figsize=(2.4 * (len(rows) + 1), 2.8), squeeze=False)
@@ -186,8 +228,11 @@ def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int) -> No
     ax.set_xticks(x, [r["setting"].replace("modal_raw", "σ") for r in rows], rotation=70, fontsize=7)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7)
-    fig.suptitle(f"{task}, demos {demo_strategies.replace('_', ' ')}, {denoiser} π0 after {train_steps:,} steps: "
-                 "outcomes per initial state", fontsize=10)
+    fig.suptitle(
+        f"{task}, demos {demo_strategies.replace('_', ' ')}, {denoiser} π0 after {train_steps:,} steps: "
+        "outcomes per initial state",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(OUT / f"{run_name(task, demo_strategies, denoiser, train_steps)}.png", dpi=110)
     plt.close(fig)
@@ -198,14 +243,18 @@ def write_table() -> str:
     rows = json.loads((OUT / "summary.json").read_text())
     order = list(exploration_settings())
     rows.sort(key=lambda r: (*(r[k] for k in RUN_KEY), order.index(r["setting"]) if r["setting"] in order else 99))
-    lines = ["paper (Can-20, 10 trials): all-or-nothing 0.91 without exploration, 0.44 with SIME",
-             f"{'task':<19} {'demos':<9} {'π0':<9} {'setting':<24} {'states':>6} {'SR':>6} {'all/none':>8} {'if indep.':>9} "
-             f"{'never':>6} {'ICC':>6}"]
+    lines = [
+        "paper (Can-20, 10 trials): all-or-nothing 0.91 without exploration, 0.44 with SIME",
+        f"{'task':<19} {'demos':<9} {'π0':<9} {'setting':<24} {'states':>6} {'SR':>6} {'all/none':>8} {'if indep.':>9} "
+        f"{'never':>6} {'ICC':>6}",
+    ]
     for r in rows:
         pi0 = f"{r['denoiser']} {r['train_steps'] // 1000}k"
-        lines.append(f"{r['task']:<19} {r['demo_strategies']:<9} {pi0:<9} {r['setting']:<24} {r['states']:>3}x{r['trials']:<2} "
-                     f"{r['success_rate']:>6.3f} {r['all_or_nothing']:>8.3f} {r['all_or_nothing_if_independent']:>9.3f} "
-                     f"{r['never_solved']:>6.3f} {r['icc']:>6.3f}")
+        lines.append(
+            f"{r['task']:<19} {r['demo_strategies']:<9} {pi0:<9} {r['setting']:<24} {r['states']:>3}x{r['trials']:<2} "
+            f"{r['success_rate']:>6.3f} {r['all_or_nothing']:>8.3f} {r['all_or_nothing_if_independent']:>9.3f} "
+            f"{r['never_solved']:>6.3f} {r['icc']:>6.3f}"
+        )
     text = "\n".join(lines) + "\n"
     (OUT / "table.txt").write_text(text)
     return text
@@ -226,14 +275,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("task", help="a task with a strategy expert, e.g. Lift or pick-place-wall-v3")
     parser.add_argument("--demos", type=int, default=10)
-    parser.add_argument("--demo-strategies", default="by_state", choices=["by_state", "in_turn"])
+    parser.add_argument("--demo-strategies", default="by_state", choices=typing.get_args(DemoStrategies))
     parser.add_argument("--denoiser", default="unet", choices=["unet", "mlp"])
     parser.add_argument("--iterations", type=int, default=20_000, help="training steps of π0")
     parser.add_argument("--states", type=int, default=100)
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--settings", type=lambda s: s.split(","), default=settings, help=f"comma-separated, of {settings}")
-    parser.add_argument("--curve", type=lambda s: [int(x) for x in s.split(",")], default=[],
-                        help="step counts at which to evaluate training snapshots, e.g. 2500,5000,10000,20000")
+    parser.add_argument(
+        "--curve",
+        type=lambda s: [int(x) for x in s.split(",")],
+        default=[],
+        help="step counts at which to evaluate training snapshots, e.g. 2500,5000,10000,20000",
+    )
     parser.add_argument("--curve-states", type=int, default=30)
     parser.add_argument("--curve-trials", type=int, default=2)
     parser.add_argument("--max-episode-steps", type=int, default=None, help="default: the protocol's limit")

@@ -52,8 +52,11 @@ def measure(task: str) -> dict:
         ep = record_expert_episode(env, expert, seed=10_000 + s, rng=np.random.default_rng(s))
         wins.append(ep.success)
         lengths.append(len(ep))
-    row["expert"] = {"states": EXPERT_STATES, "success_rate": float(np.mean(wins)),
-                     "mean_length_success": float(np.mean([l for l, w in zip(lengths, wins) if w])) if any(wins) else None}
+    row["expert"] = {
+        "states": EXPERT_STATES,
+        "success_rate": float(np.mean(wins)),
+        "mean_length_success": float(np.mean([n for n, w in zip(lengths, wins) if w])) if any(wins) else None,
+    }
     env.close()
     return row
 

@@ -30,7 +30,14 @@ def main(names: list[str]) -> None:
         table = write_report(run)
         dest = HERE / "results" / f"first_result_{name}"
         dest.mkdir(parents=True, exist_ok=True)
-        for artifact in ("config.json", "results.json", "report.json", "success_by_round.png", "diversity.png", "trajectories.png"):
+        for artifact in (
+            "config.json",
+            "results.json",
+            "report.json",
+            "success_by_round.png",
+            "diversity.png",
+            "trajectories.png",
+        ):
             if (run / artifact).exists():
                 shutil.copy(run / artifact, dest / artifact)
         (dest / "table.txt").write_text(table + "\n")

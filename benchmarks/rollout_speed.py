@@ -46,8 +46,14 @@ def policy_for(task: str) -> DiffusionPolicy:
 def run(task: str) -> dict:
     policy = policy_for(task)
     env_fn = partial(make_env, task, max_episode_steps=STEPS)
-    result = {"task": task, "states": STATES, "attempts": ATTEMPTS, "steps_per_episode": STEPS, "envs": ENVS,
-              "down_dims": list(policy.config.down_dims)}
+    result = {
+        "task": task,
+        "states": STATES,
+        "attempts": ATTEMPTS,
+        "steps_per_episode": STEPS,
+        "envs": ENVS,
+        "down_dims": list(policy.config.down_dims),
+    }
     for mode, num_envs, asynchronous in MODES:
         envs = make_vector_env(env_fn, num_envs, ATTEMPTS, asynchronous)
         timing: dict = {}
@@ -56,8 +62,13 @@ def run(task: str) -> dict:
         wall = time.perf_counter() - start
         envs.close()
         steps = sum(len(e) for e in episodes)
-        result[mode] = {"wall_s": wall, "env_steps_per_s": steps / wall, "policy_share": timing["policy_s"] / wall,
-                        "env_share": timing["env_s"] / wall, "env_steps": steps}
+        result[mode] = {
+            "wall_s": wall,
+            "env_steps_per_s": steps / wall,
+            "policy_share": timing["policy_s"] / wall,
+            "env_share": timing["env_s"] / wall,
+            "env_steps": steps,
+        }
         print(task, mode, {k: round(v, 3) for k, v in result[mode].items()}, flush=True)
     for mode, _, _ in MODES[1:]:
         result[f"speedup_{mode}"] = result[mode]["env_steps_per_s"] / result["straightforward"]["env_steps_per_s"]

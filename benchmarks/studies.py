@@ -88,8 +88,17 @@ def write_table(name: str, runs: list[Path]) -> None:
         results = json.loads((run / "results.json").read_text())
         sime = [r for r in results["summary"]["table"] if r["arm"] == "sime"][-1]
         selected = [s["rounds"][1]["sime"]["selected"] for s in results["seeds"].values()]
-        rows.append({"run": run.name, "exploration": results["config"]["exploration"], "selection": results["config"]["selection"],
-                     "sime_mean": sime["mean"], "sime_std": sime["std"], "per_seed": sime["per_seed"], "selected_per_seed": selected})
+        rows.append(
+            {
+                "run": run.name,
+                "exploration": results["config"]["exploration"],
+                "selection": results["config"]["selection"],
+                "sime_mean": sime["mean"],
+                "sime_std": sime["std"],
+                "per_seed": sime["per_seed"],
+                "selected_per_seed": selected,
+            }
+        )
     (OUT / f"{name}.json").write_text(json.dumps(rows, indent=2))
     plot(name, rows)
 
@@ -98,8 +107,11 @@ def label(table: str, row: dict) -> str:
     if table == "selection":
         return {"inter_demo": "SR < 0.5", "successes": "all successes", "random": "random, size-matched"}[row["selection"]]
     explore = row["exploration"]
-    return {"modal": f"modal σ={explore.get('noise_scale')}\n{explore.get('schedule')}", "action": f"action std={explore.get('action_std')}",
-            "ddim": f"DDIM η={explore.get('eta')}"}[explore["kind"]]
+    return {
+        "modal": f"modal σ={explore.get('noise_scale')}\n{explore.get('schedule')}",
+        "action": f"action std={explore.get('action_std')}",
+        "ddim": f"DDIM η={explore.get('eta')}",
+    }[explore["kind"]]
 
 
 def plot(name: str, rows: list[dict]) -> None:

@@ -90,9 +90,13 @@ def main() -> None:
     rows = {}
     for name, trainer in trainers.items():
         step_s = statistics.median(times[name])
-        rows[name] = {"batch": trainer.batch, "bf16": trainer.bf16, "step_ms": step_s * 1000,
-                      "samples_per_s": trainer.batch / step_s,
-                      "parameters": sum(p.numel() for p in trainer.policy.parameters())}
+        rows[name] = {
+            "batch": trainer.batch,
+            "bf16": trainer.bf16,
+            "step_ms": step_s * 1000,
+            "samples_per_s": trainer.batch / step_s,
+            "parameters": sum(p.numel() for p in trainer.policy.parameters()),
+        }
     for name, (kw, batch, bf16) in OPTIONS.items():
         trainer = Trainer(kw, batch, bf16, obs, actions)
         for _ in range(args.samples // batch):
@@ -102,10 +106,16 @@ def main() -> None:
     base = rows[BASELINE]["samples_per_s"]
     unet = max((n for n in rows if n.startswith("unet")), key=lambda n: rows[n]["samples_per_s"])
     result = {
-        "baseline": BASELINE, "baseline_samples_per_s": base,
-        "best_unet": unet, "samples_per_s": rows[unet]["samples_per_s"], "ratio": rows[unet]["samples_per_s"] / base,
+        "baseline": BASELINE,
+        "baseline_samples_per_s": base,
+        "best_unet": unet,
+        "samples_per_s": rows[unet]["samples_per_s"],
+        "ratio": rows[unet]["samples_per_s"] / base,
         "mlp_b64_ratio": rows["mlp_b64_fp32"]["samples_per_s"] / base,
-        "samples_for_loss": args.samples, "turns": args.turns, "threads": torch.get_num_threads(), "options": rows,
+        "samples_for_loss": args.samples,
+        "turns": args.turns,
+        "threads": torch.get_num_threads(),
+        "options": rows,
     }
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2))

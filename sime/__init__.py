@@ -4,12 +4,12 @@ The core (schedule, exploration, wrappers, episodes, selection, storage) needs o
 numpy, gymnasium and h5py; simulators live under :mod:`sime.envs`.
 """
 
+from sime import selection
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig
 from sime.episodes import Episode
 from sime.exploration import ExplorationSampler, add_action_noise, scales_by_slice
 from sime.schedule import AnnealingSchedule, constant_schedule, resolve_schedule
 from sime.wrappers import MultiAttemptWrapper, NonRepeatableResetError
-from sime import selection
 
 __all__ = [
     "AnnealingSchedule",

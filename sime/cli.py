@@ -42,8 +42,14 @@ def _choices(tp: Any) -> list[Any] | None:
 def _add_settings(p: argparse.ArgumentParser) -> None:
     group = p.add_argument_group("settings (each also accepted inside --set/--config JSON; values are JSON)")
     for s in settings():
-        group.add_argument(f"--{s.name}", dest=f"setting:{s.name}", type=_json_value, default=argparse.SUPPRESS,
-                           metavar="VALUE", help=f"{_doc(s.doc)} (default: {json.dumps(_plain(s.default))})")
+        group.add_argument(
+            f"--{s.name}",
+            dest=f"setting:{s.name}",
+            type=_json_value,
+            default=argparse.SUPPRESS,
+            metavar="VALUE",
+            help=f"{_doc(s.doc)} (default: {json.dumps(_plain(s.default))})",
+        )
 
 
 def _doc(text: str) -> str:
@@ -65,9 +71,14 @@ def _add_exploration(p: argparse.ArgumentParser, default_kind: str = "none") -> 
     hints = typing.get_type_hints(Exploration)
     for f in dataclasses.fields(Exploration):
         flag = "--explore" if f.name == "kind" else f"--{f.name.replace('_', '-')}"
-        p.add_argument(flag, dest=f"explore:{f.name}", default=getattr(defaults, f.name), choices=_choices(hints[f.name]),
-                       type=None if _choices(hints[f.name]) else float,
-                       help=f"{_doc(docs[f.name])} (default: %(default)s)")
+        p.add_argument(
+            flag,
+            dest=f"explore:{f.name}",
+            default=getattr(defaults, f.name),
+            choices=_choices(hints[f.name]),
+            type=None if _choices(hints[f.name]) else float,
+            help=f"{_doc(docs[f.name])} (default: %(default)s)",
+        )
 
 
 def _exploration(args: argparse.Namespace) -> Exploration:
@@ -103,8 +114,10 @@ def cmd_train(args: argparse.Namespace) -> None:
     if args.out.exists():
         done = checkpoint_metadata(args.out)["step"]
         if done >= args.iterations:
-            print(f"{args.out} is already trained for {done} iterations (asked: {args.iterations}); nothing to do. "
-                  "Use a new -o, or more --iterations to continue")
+            print(
+                f"{args.out} is already trained for {done} iterations (asked: {args.iterations}); nothing to do. "
+                "Use a new -o, or more --iterations to continue"
+            )
             return
     episodes = read_hdf5(args.data, filter_key=args.filter_key)
     task = _file_task(read_env_args(args.data))
@@ -113,10 +126,13 @@ def cmd_train(args: argparse.Namespace) -> None:
     config = DiffusionPolicyConfig.for_episodes(episodes, **{k: v for k, v in overrides.items() if v is not None})
     data = WindowDataset(episodes, config.n_obs_steps, config.horizon, config.obs_keys)
     torch.manual_seed(args.seed)
-    train(DiffusionPolicy(config), data, TrainConfig(iterations=args.iterations, seed=args.seed), args.out,
-          metadata={"task": task})
-    print(f"trained on {len(episodes)} episodes ({len(data)} windows) of {task or 'an unnamed task'} for "
-          f"{args.iterations} iterations, reading {list(config.obs_keys)}: {args.out}")
+    train(
+        DiffusionPolicy(config), data, TrainConfig(iterations=args.iterations, seed=args.seed), args.out, metadata={"task": task}
+    )
+    print(
+        f"trained on {len(episodes)} episodes ({len(data)} windows) of {task or 'an unnamed task'} for "
+        f"{args.iterations} iterations, reading {list(config.obs_keys)}: {args.out}"
+    )
 
 
 def _file_task(env_args: dict[str, Any]) -> str | None:
@@ -152,8 +168,16 @@ def _rollouts(args: argparse.Namespace, exploration: Exploration, store_path: Pa
     if args.max_episode_steps:
         kwargs["max_episode_steps"] = args.max_episode_steps
     store = EpisodeStore(store_path) if store_path else None
-    episodes = collect(load_policy(args.policy), partial(make_env, task, **kwargs), args.states, args.attempts,
-                       exploration, args.seed, store, num_envs=args.num_envs)
+    episodes = collect(
+        load_policy(args.policy),
+        partial(make_env, task, **kwargs),
+        args.states,
+        args.attempts,
+        exploration,
+        args.seed,
+        store,
+        num_envs=args.num_envs,
+    )
     if store is not None:
         store.consolidate()
     return episodes
@@ -170,8 +194,10 @@ def cmd_eval(args: argparse.Namespace) -> None:
     from sime.metrics import success_summary
 
     summary = success_summary(_rollouts(args, Exploration(), None))
-    print(f"success {summary['success_rate']:.3f} over {summary['states']} states x {summary['attempts']} attempts "
-          f"(state seed {args.seed})")
+    print(
+        f"success {summary['success_rate']:.3f} over {summary['states']} states x {summary['attempts']} attempts "
+        f"(state seed {args.seed})"
+    )
 
 
 def cmd_select(args: argparse.Namespace) -> None:
@@ -180,8 +206,9 @@ def cmd_select(args: argparse.Namespace) -> None:
 
     episodes = read_hdf5(args.episodes)
     demos = read_hdf5(args.demos) if args.demos else []
-    config = ImproveConfig(selection=args.selection, threshold=args.threshold, intra="iql" if args.intra == "iql" else "none",
-                           beta=args.beta)
+    config = ImproveConfig(
+        selection=args.selection, threshold=args.threshold, intra="iql" if args.intra == "iql" else "none", beta=args.beta
+    )
     chosen = config.selector(episodes, demos)(episodes)
     if args.intra == "mask":
         annotations = {tuple(map(int, k.split(":"))): v for k, v in json.loads(Path(args.mask_file).read_text()).items()}
@@ -268,8 +295,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-n", "--count", type=int, default=10, help="demonstrations (default: %(default)s)")
     p.add_argument("-o", "--out", type=Path, required=True, help="HDF5 file to write")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial states (default: %(default)s)")
-    p.add_argument("--strategies", default="by_state", choices=typing.get_args(DemoStrategies),
-                   help=field_docs(ImproveConfig)["demo_strategies"])
+    p.add_argument(
+        "--strategies",
+        default="by_state",
+        choices=typing.get_args(DemoStrategies),
+        help=field_docs(ImproveConfig)["demo_strategies"],
+    )
     p.set_defaults(func=cmd_demos)
 
     p = sub.add_parser("train", help="train a diffusion policy on a robomimic HDF5 file")
@@ -279,12 +310,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="training seed (default: %(default)s)")
     p.add_argument("--filter-key", default=None, help="train on mask/<key> only")
     p.add_argument("--obs-keys", help="comma-separated observation keys (default: the task's standard low-dim keys)")
-    p.add_argument("--policy", default="{}", help='policy settings as JSON, e.g. \'{"down_dims": [256, 512, 1024]}\'')
+    p.add_argument("--policy", default="{}", help="policy settings as JSON, e.g. '{\"down_dims\": [256, 512, 1024]}'")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("collect", help="roll a policy out N attempts per initial state into an episode file")
-    _add_rollout(p, collection_seed(0), "seed of the initial states (default: %(default)s, round 0's collection "
-                                        "states of `sime improve`)")
+    _add_rollout(
+        p, collection_seed(0), "seed of the initial states (default: %(default)s, round 0's collection states of `sime improve`)"
+    )
     _add_exploration(p, default_kind="modal")
     p.add_argument("-o", "--out", type=Path, required=True, help="episode file (resumed if it exists)")
     p.set_defaults(func=cmd_collect)
@@ -292,8 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("select", help="inter-demo selection, written as a mask/<name> filter key")
     p.add_argument("episodes", type=Path, help="episode file from `sime collect`")
     p.add_argument("-o", "--out", type=Path, required=True, help="HDF5 file to write, with the mask")
-    p.add_argument("--selection", default="inter_demo", choices=typing.get_args(SelectionName),
-                   help=field_docs(ImproveConfig)["selection"])
+    p.add_argument(
+        "--selection", default="inter_demo", choices=typing.get_args(SelectionName), help=field_docs(ImproveConfig)["selection"]
+    )
     p.add_argument("--threshold", type=float, default=0.5, help="θ: keep successes of states with success rate < θ")
     p.add_argument("--mask", default="selected", help="name of the mask (default: %(default)s)")
     p.add_argument("--intra", default="none", choices=["none", "iql", "mask"], help="intra-demo selection")
@@ -303,24 +336,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_select)
 
     p = sub.add_parser("eval", help="success rate of a policy over states x attempts (no exploration)")
-    _add_rollout(p, EVAL_SEED, "seed of the initial states (default: %(default)s, the held-out states of "
-                               "`sime improve`'s table)")
+    _add_rollout(p, EVAL_SEED, "seed of the initial states (default: %(default)s, the held-out states of `sime improve`'s table)")
     p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser("improve", help="run the whole SIME loop into a folder (resumes)",
-                       usage="sime improve [--protocol {default,paper}] [--config FILE] [--set JSON] [--out DIR] "
-                             "[--SETTING VALUE ...]")
-    p.add_argument("--protocol", choices=["default", "paper"], default="default",
-                   help="paper: the authors' released settings (sime/protocol.py); --config, --set and the setting "
-                        "flags merge on top, field by field")
+    p = sub.add_parser(
+        "improve",
+        help="run the whole SIME loop into a folder (resumes)",
+        usage="sime improve [--protocol {default,paper}] [--config FILE] [--set JSON] [--out DIR] [--SETTING VALUE ...]",
+    )
+    p.add_argument(
+        "--protocol",
+        choices=["default", "paper"],
+        default="default",
+        help="paper: the authors' released settings (sime/protocol.py); --config, --set and the setting "
+        "flags merge on top, field by field",
+    )
     p.add_argument("--config", type=Path, help="JSON file of settings")
     p.add_argument("--set", default="{}", help='more settings as JSON, e.g. \'{"rounds": 2, "train": {"iterations": 500}}\'')
     p.add_argument("--out", type=Path, default=Path("runs/improve"), help="run folder (default: %(default)s)")
     _add_settings(p)
     p.set_defaults(func=cmd_improve)
 
-    p = sub.add_parser("report", help="rebuild the tables and plots of run folders; with several, compare them "
-                                      "(selection or ablation table)")
+    p = sub.add_parser(
+        "report", help="rebuild the tables and plots of run folders; with several, compare them (selection or ablation table)"
+    )
     p.add_argument("run", type=Path, nargs="+", help="run folders of `sime improve`")
     p.set_defaults(func=cmd_report)
 

@@ -24,8 +24,9 @@ import json
 import re
 import types
 import typing
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Literal, Mapping, Sequence
+from typing import Any, Literal
 
 from sime import selection
 from sime.diffusion import DiffusionPolicyConfig, TrainConfig
@@ -139,7 +140,7 @@ class ImproveConfig:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "ImproveConfig":
+    def from_file(cls, path: str | Path) -> ImproveConfig:
         """Read a ``config.json``; fields it lacks take their defaults."""
         try:
             data = json.loads(Path(path).read_text())
@@ -214,9 +215,12 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
 
 
 def _scalar(tp: type, value: Any, where: str) -> Any:
-    ok = {bool: isinstance(value, bool), str: isinstance(value, str),
-          int: isinstance(value, int) and not isinstance(value, bool),
-          float: isinstance(value, (int, float)) and not isinstance(value, bool)}
+    ok = {
+        bool: isinstance(value, bool),
+        str: isinstance(value, str),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        float: isinstance(value, (int, float)) and not isinstance(value, bool),
+    }
     if tp not in ok:
         raise TypeError(f"{where}: no JSON conversion for type {tp!r}")
     if not ok[tp]:
@@ -280,8 +284,11 @@ def settings(cls: type = ImproveConfig, instance: Any = None, where: str = "") -
 
 def _policy_settings(overrides: Mapping[str, Any], where: str) -> list[Setting]:
     hints, docs = typing.get_type_hints(DiffusionPolicyConfig), field_docs(DiffusionPolicyConfig)
-    return [Setting(_join(where, f.name), hints[f.name], overrides.get(f.name, f.default), docs.get(f.name, ""))
-            for f in dataclasses.fields(DiffusionPolicyConfig) if f.name not in DATA_FIELDS]
+    return [
+        Setting(_join(where, f.name), hints[f.name], overrides.get(f.name, f.default), docs.get(f.name, ""))
+        for f in dataclasses.fields(DiffusionPolicyConfig)
+        if f.name not in DATA_FIELDS
+    ]
 
 
 def nest(flat: Mapping[str, Any]) -> dict[str, Any]:

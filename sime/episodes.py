@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -90,5 +91,5 @@ class Episode:
         weights = np.ones(len(self), np.float32) if self.weights is None else self.weights
         return weights * self.mask if self.mask is not None else weights
 
-    def replace(self, **changes: Any) -> "Episode":
+    def replace(self, **changes: Any) -> Episode:
         return dataclasses.replace(self, **changes)

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Iterator, Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -89,7 +90,7 @@ class ExplorationSampler(nn.Module):
         return self._noise_scale
 
     @contextlib.contextmanager
-    def disabled(self) -> Iterator["ExplorationSampler"]:
+    def disabled(self) -> Iterator[ExplorationSampler]:
         """Temporarily switch exploration off (e.g. for a plain evaluation rollout)."""
         previous, self.enabled = self.enabled, False
         try:
@@ -165,15 +166,16 @@ def resolve_num_train_timesteps(spec: Any) -> int:
             value = found
             break
     if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise ValueError(f"num_train_timesteps must be a positive int or carry one (a diffusers scheduler, a sime "
-                         f"policy), got {spec!r}")
+        raise ValueError(
+            f"num_train_timesteps must be a positive int or carry one (a diffusers scheduler, a sime policy), got {spec!r}"
+        )
     return value
 
 
 def _add_denoiser_prefix(state_dict: dict, prefix: str, *_: Any) -> None:
     # Checkpoints carry the wrapped module's keys; route them to our `denoiser` child.
     for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(prefix + "denoiser.")]:
-        state_dict[prefix + "denoiser." + key[len(prefix):]] = state_dict.pop(key)
+        state_dict[prefix + "denoiser." + key[len(prefix) :]] = state_dict.pop(key)
 
 
 def _get_argument(args: list, kwargs: dict, spec: str | int, what: str) -> Any:

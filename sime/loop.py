@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable, Sequence
 from functools import partial
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
-from sime.config import ARMS, ImproveConfig, differences, from_dict
+from sime.config import ARMS, ImproveConfig, differences
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
 from sime.episodes import Episode
 from sime.metrics import success_summary
@@ -55,8 +56,9 @@ class ImproveRun:
             # Read back through ImproveConfig so that fields added since the run started take their defaults.
             changed = differences(ImproveConfig.from_file(saved).to_dict(), self.config.to_dict())
             if changed:
-                raise ValueError(f"{self.out} holds a run with another config ({'; '.join(changed)}); "
-                                 "use a new folder or the same config")
+                raise ValueError(
+                    f"{self.out} holds a run with another config ({'; '.join(changed)}); use a new folder or the same config"
+                )
         self.out.mkdir(parents=True, exist_ok=True)
         saved.write_text(json.dumps(self.config.to_dict(), indent=2))
 
@@ -80,8 +82,14 @@ class ImproveRun:
         if not path.exists():
             from sime.envs.demos import write_demos
 
-            write_demos(self.config.task, self.config.demos, path, self.config.demo_seed, self.progress,
-                        strategies=self.config.demo_strategies)
+            write_demos(
+                self.config.task,
+                self.config.demos,
+                path,
+                self.config.demo_seed,
+                self.progress,
+                strategies=self.config.demo_strategies,
+            )
         return read_hdf5(path)
 
     def policy(self, seed: int, round_: int, arm: str, data: Sequence[Episode], init: Path | None) -> Path:
@@ -95,17 +103,35 @@ class ImproveRun:
         policy = DiffusionPolicy(config)
         if init is not None and self.config.finetune:
             policy.load_state_dict(load_policy(init).state_dict())
-        train(policy, dataset, dataclasses.replace(self.config.train, seed=seed), path, progress=self.progress,
-              metadata={"task": self.config.task}, desc=f"seed {seed} round {round_} {_name(arm)}: train")
+        train(
+            policy,
+            dataset,
+            dataclasses.replace(self.config.train, seed=seed),
+            path,
+            progress=self.progress,
+            metadata={"task": self.config.task},
+            desc=f"seed {seed} round {round_} {_name(arm)}: train",
+        )
         return path
 
-    def rollouts(self, policy_path: Path, name: Path, states: int, attempts: int, exploration: Exploration, seed: int, meta) -> list[Episode]:
+    def rollouts(
+        self, policy_path: Path, name: Path, states: int, attempts: int, exploration: Exploration, seed: int, meta
+    ) -> list[Episode]:
         store = EpisodeStore(self.out / name)
         policy = load_policy(policy_path)
         episodes = collect(
-            policy, self.env_fn, states, attempts, exploration, seed, store,
-            num_envs=self.config.num_envs, metadata=dict(meta, policy=str(policy_path.relative_to(self.out))),
-            progress=self.progress, envs=self._workers(), desc=f"{name.parent}: {name.stem}".replace("/", " "),
+            policy,
+            self.env_fn,
+            states,
+            attempts,
+            exploration,
+            seed,
+            store,
+            num_envs=self.config.num_envs,
+            metadata=dict(meta, policy=str(policy_path.relative_to(self.out))),
+            progress=self.progress,
+            envs=self._workers(),
+            desc=f"{name.parent}: {name.stem}".replace("/", " "),
         )
         store.consolidate()
         return episodes
@@ -148,8 +174,13 @@ class ImproveRun:
                 exploration = cfg.baseline if arm == "baseline" else cfg.exploration
                 meta = {"round": r, "arm": arm, "training_seed": seed}
                 collected = self.rollouts(
-                    current[arm], Path(f"seed{seed}/round{r}/{arm}/collect.hdf5"),
-                    cfg.collect_states, cfg.collect_attempts, exploration, collection_seed(r), meta,
+                    current[arm],
+                    Path(f"seed{seed}/round{r}/{arm}/collect.hdf5"),
+                    cfg.collect_states,
+                    cfg.collect_attempts,
+                    exploration,
+                    collection_seed(r),
+                    meta,
                 )
                 kept = cfg.selector(collected, demos)(collected)
                 selected[arm] += kept
@@ -168,11 +199,20 @@ class ImproveRun:
         cfg = self.config
         folder = Path(f"seed{seed}/round{round_}/{arm}")
         meta = {"round": round_, "arm": arm, "training_seed": seed, "evaluation": True}
-        episodes = self.rollouts(policy_path, folder / "eval.hdf5", cfg.eval_states, cfg.eval_attempts, Exploration(), EVAL_SEED, meta)
+        episodes = self.rollouts(
+            policy_path, folder / "eval.hdf5", cfg.eval_states, cfg.eval_attempts, Exploration(), EVAL_SEED, meta
+        )
         summary = success_summary(episodes)
         if cfg.in_sample_eval:
-            in_sample = self.rollouts(policy_path, folder / "eval_in_sample.hdf5", cfg.collect_states, cfg.eval_attempts,
-                                      Exploration(), collection_seed(0), dict(meta, in_sample=True))
+            in_sample = self.rollouts(
+                policy_path,
+                folder / "eval_in_sample.hdf5",
+                cfg.collect_states,
+                cfg.eval_attempts,
+                Exploration(),
+                collection_seed(0),
+                dict(meta, in_sample=True),
+            )
             summary["in_sample"] = success_summary(in_sample)
         return summary
 

@@ -31,14 +31,14 @@ RELEASED_CODE: dict[str, str] = {
 
 DIFFERENCES: dict[str, str] = {
     "training": "20,000 steps by default, what a 2-core CPU affords; success was still rising there "
-                "(benchmarks/results/diversity/*.json, training_curve), so raise train.iterations where "
-                "compute allows. EMA weights are kept because they evaluate more stably; AdamW β (0.95, "
-                "0.999) and 2,000 warm-up steps as released",
+    "(benchmarks/results/diversity/*.json, training_curve), so raise train.iterations where "
+    "compute allows. EMA weights are kept because they evaluate more stably; AdamW β (0.95, "
+    "0.999) and 2,000 warm-up steps as released",
     "denoiser": "the U-Net is 32-64-128 (1.4 M parameters) instead of 256-512-1024 (66 M), so that it "
-                "trains on a CPU; `policy.down_dims` restores the paper's size",
+    "trains on a CPU; `policy.down_dims` restores the paper's size",
     "evaluation": "on held-out initial states (`eval`), and also in-sample on round 0's collection "
-                  "states (`in_sample`, the released code's number); the baseline arm collects its own "
-                  "rollouts from the same collection states as the SIME arm instead of reusing π0's evaluation",
+    "states (`in_sample`, the released code's number); the baseline arm collects its own "
+    "rollouts from the same collection states as the SIME arm instead of reusing π0's evaluation",
 }
 
 

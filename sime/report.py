@@ -23,7 +23,8 @@ def result_table(results: dict[str, Any]) -> str:
     lines = [
         f"task {cfg['task']}: {len(results['seeds'])} seed(s), held-out {cfg['eval_states']} states x "
         f"{cfg['eval_attempts']} attempts; collection {cfg['collect_states']} states x {cfg['collect_attempts']} attempts",
-        f"{'round':>5}  {'policy':<10} {'success':>15}  {'vs pi0':>8}" + (f"  {'in-sample':>9}" if in_sample else "")
+        f"{'round':>5}  {'policy':<10} {'success':>15}  {'vs pi0':>8}"
+        + (f"  {'in-sample':>9}" if in_sample else "")
         + f"  {'collected':>9}  {'selected':>8}",
     ]
     empty = []
@@ -54,8 +55,10 @@ def comparison_table(runs: list[str | Path]) -> str:
         last = max(r["round"] for r in rows)
         cell = {r["arm"]: f"{r['mean']:.3f}±{r['std']:.3f}" for r in rows if r["round"] in (0, last)}
         explore = ", ".join(f"{k}={v}" for k, v in _describe(cfg["exploration"]).items())
-        lines.append(f"{Path(run).name:<{width}} {explore:<46} {cfg['selection']:<11} {cell['init']:>13} "
-                     f"{cell.get('baseline', '-'):>13} {cell.get('sime', '-'):>13}")
+        lines.append(
+            f"{Path(run).name:<{width}} {explore:<46} {cfg['selection']:<11} {cell['init']:>13} "
+            f"{cell.get('baseline', '-'):>13} {cell.get('sime', '-'):>13}"
+        )
     return "\n".join(lines)
 
 
@@ -109,12 +112,24 @@ def plot_run(run: str | Path) -> list[Path]:
     for k, arm in enumerate(arms):
         series = [init] + [r for r in rows if r["arm"] == arm]
         dodge = (k - (len(arms) - 1) / 2) * 0.06  # so that equal values do not hide one line under the other
-        ax.errorbar([r["round"] + dodge for r in series], [r["mean"] for r in series],
-                    [r["std"] for r in series] if seeds > 1 else None, marker="o", capsize=3, color=COLORS[arm],
-                    label=arm, clip_on=False)
+        ax.errorbar(
+            [r["round"] + dodge for r in series],
+            [r["mean"] for r in series],
+            [r["std"] for r in series] if seeds > 1 else None,
+            marker="o",
+            capsize=3,
+            color=COLORS[arm],
+            label=arm,
+            clip_on=False,
+        )
     spread = "bars: std over seeds" if seeds > 1 else "one seed: no spread shown"
-    ax.set(xlabel="round", ylabel="held-out success rate", ylim=(-0.02, 1.02), xticks=sorted({r["round"] for r in rows}),
-           title=f"{results['config']['task']} ({seeds} seed{'s' if seeds > 1 else ''}; {spread})")
+    ax.set(
+        xlabel="round",
+        ylabel="held-out success rate",
+        ylim=(-0.02, 1.02),
+        xticks=sorted({r["round"] for r in rows}),
+        title=f"{results['config']['task']} ({seeds} seed{'s' if seeds > 1 else ''}; {spread})",
+    )
     ax.legend()
     written.append(_save(fig, run / "success_by_round.png"))
 
@@ -124,10 +139,18 @@ def plot_run(run: str | Path) -> list[Path]:
     width = 0.8 / len(div)
     for k, arm in enumerate(div):
         hist = np.array(div[arm]["histogram"], float)
-        ax.bar(np.arange(attempts + 1) + (k - (len(div) - 1) / 2) * width, hist / hist.sum(), width, color=COLORS[arm],
-               label=f"{arm} (all-or-nothing {div[arm]['all_or_nothing']:.2f})")
-    ax.set(xlabel=f"successes out of {attempts} attempts per initial state", ylabel="share of states",
-           title="diversity of collected data (round 0)")
+        ax.bar(
+            np.arange(attempts + 1) + (k - (len(div) - 1) / 2) * width,
+            hist / hist.sum(),
+            width,
+            color=COLORS[arm],
+            label=f"{arm} (all-or-nothing {div[arm]['all_or_nothing']:.2f})",
+        )
+    ax.set(
+        xlabel=f"successes out of {attempts} attempts per initial state",
+        ylabel="share of states",
+        title="diversity of collected data (round 0)",
+    )
     ax.legend(fontsize=8)
     written.append(_save(fig, run / "diversity.png"))
     overlay = trajectory_overlay(run, results)
@@ -154,13 +177,18 @@ def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
             xy = _eef_xy(ep)
             ax.plot(xy[:, 0], xy[:, 1], color="tab:green" if ep.success else "tab:red", alpha=0.8)
             ax.plot(*xy[0], "ko", ms=3)
-        ax.set_title(f"{arm}, π0's collection from state 0:\n{sum(e.success for e in episodes)} of "
-                     f"{len(episodes)} attempts succeed", fontsize=9)
+        ax.set_title(
+            f"{arm}, π0's collection from state 0:\n{sum(e.success for e in episodes)} of {len(episodes)} attempts succeed",
+            fontsize=9,
+        )
         ax.set_xlabel("x (m)")
         ax.xaxis.set_major_locator(MaxNLocator(4))
     axes[0, 0].set_ylabel("y (m)")
-    handles = [Line2D([], [], color="tab:green", label="success"), Line2D([], [], color="tab:red", label="failure"),
-               Line2D([], [], color="k", marker="o", ms=3, ls="", label="start")]
+    handles = [
+        Line2D([], [], color="tab:green", label="success"),
+        Line2D([], [], color="tab:red", label="failure"),
+        Line2D([], [], color="k", marker="o", ms=3, ls="", label="start"),
+    ]
     axes[0, -1].legend(handles=handles, fontsize=8)
     return _save(fig, run / "trajectories.png")
 
@@ -201,8 +229,10 @@ def run_status(run: str | Path) -> str:
     if not (run / "config.json").exists():
         raise FileNotFoundError(f"{run} is not a `sime improve` run folder (no config.json)")
     cfg = ImproveConfig.from_file(run / "config.json")
-    lines = [f"{run}: {cfg.task}, seeds {list(cfg.seeds)}, {cfg.rounds} round(s), arms {list(cfg.arms)}",
-             f"  demos.hdf5: {count_episodes(run / 'demos.hdf5')} of {cfg.demos} demonstrations"]
+    lines = [
+        f"{run}: {cfg.task}, seeds {list(cfg.seeds)}, {cfg.rounds} round(s), arms {list(cfg.arms)}",
+        f"  demos.hdf5: {count_episodes(run / 'demos.hdf5')} of {cfg.demos} demonstrations",
+    ]
 
     def policy(folder: Path) -> str:
         path = folder / "policy.pt"
@@ -223,8 +253,10 @@ def run_status(run: str | Path) -> str:
             if r < cfg.rounds:
                 for arm in cfg.arms:
                     folder = run / f"seed{seed}" / f"round{r}" / arm
-                    lines.append(f"  seed {seed} round {r} {arm:<8} "
-                                 + episodes(folder, "collect", cfg.collect_states, cfg.collect_attempts))
+                    lines.append(
+                        f"  seed {seed} round {r} {arm:<8} "
+                        + episodes(folder, "collect", cfg.collect_states, cfg.collect_attempts)
+                    )
     finished = (run / "results.json").exists() and "summary" in json.loads((run / "results.json").read_text())
     lines.append("  finished: results.json has the summary" if finished else "  not finished: rerun the same command to resume")
     return "\n".join(lines)

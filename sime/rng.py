@@ -9,7 +9,7 @@ not ``active`` draw nothing (zeros), so their streams advance only with their ow
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -46,13 +46,16 @@ class RowGenerators:
 Generator = torch.Generator | RowGenerators | None
 
 
-def randn(shape: Sequence[int], generator: Generator = None, dtype: torch.dtype | None = None,
-          device: torch.device | str | None = None) -> torch.Tensor:
+def randn(
+    shape: Sequence[int], generator: Generator = None, dtype: torch.dtype | None = None, device: torch.device | str | None = None
+) -> torch.Tensor:
     """``torch.randn``; with :class:`RowGenerators`, row i from generator i (zeros for inactive rows)."""
     if not isinstance(generator, RowGenerators):
         return torch.randn(tuple(shape), generator=generator, dtype=dtype, device=device)
     if shape[0] != len(generator):
         raise ValueError(f"a batch of {shape[0]} rows drawn from {len(generator)} row generators")
-    rows = [torch.randn(tuple(shape[1:]), generator=g, dtype=dtype) if on else torch.zeros(tuple(shape[1:]), dtype=dtype)
-            for g, on in zip(generator.generators, generator.active)]
+    rows = [
+        torch.randn(tuple(shape[1:]), generator=g, dtype=dtype) if on else torch.zeros(tuple(shape[1:]), dtype=dtype)
+        for g, on in zip(generator.generators, generator.active)
+    ]
     return torch.stack(rows).to(device)

@@ -14,7 +14,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
-from typing import Any, Callable, Iterator, Literal
+from collections.abc import Callable, Iterator
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -208,7 +209,9 @@ class _BatchRunner:
                     finished.append(episode)
                     bar.update(1)
                     wins = sum(ep.success for ep in finished)
-                    bar.set_postfix(states=f"{len({e.initial_state_id for e in finished})}", success=f"{wins / len(finished):.2f}")
+                    bar.set_postfix(
+                        states=f"{len({e.initial_state_id for e in finished})}", success=f"{wins / len(finished):.2f}"
+                    )
             obs = next_obs
             if ended.any():
                 obs = self._merge(obs, self._reset(ended, queue), ended)

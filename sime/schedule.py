@@ -8,7 +8,8 @@ conditioning vector at that step (paper, Method, "Modal-level Exploration", Eq. 
 from __future__ import annotations
 
 import math
-from typing import Callable, Literal, Union
+from collections.abc import Callable
+from typing import Literal, Union
 
 import torch
 

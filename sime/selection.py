@@ -7,7 +7,8 @@ the paper's Method ("Inter-demo selection") and its size-matched random control 
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Callable, Hashable, Literal, Sequence
+from collections.abc import Callable, Hashable, Sequence
+from typing import Literal
 
 import numpy as np
 

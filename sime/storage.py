@@ -13,8 +13,9 @@ import json
 import os
 import re
 import warnings
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import h5py
 import numpy as np
@@ -212,8 +213,10 @@ class EpisodeStore:
             except (ValueError, OSError) as err:  # a part damaged outside sime (disk full, a bad copy)
                 aside = part.with_suffix(".corrupt")
                 part.rename(aside)
-                warnings.warn(f"set aside unreadable episode part {part} as {aside.name} ({err}); "
-                              "its episode will be collected again", stacklevel=2)
+                warnings.warn(
+                    f"set aside unreadable episode part {part} as {aside.name} ({err}); its episode will be collected again",
+                    stacklevel=2,
+                )
                 continue
             if ep.key in self._keys:
                 part.unlink()  # already consolidated before a kill removed the part

@@ -15,9 +15,7 @@ from sime.episodes import Episode
 MODES = (0.7, -0.7)
 
 
-def two_mode_episodes(
-    count: int, seed: int = 0, band: float = 0.3, length: int = 8, action_dim: int = 2
-) -> list[Episode]:
+def two_mode_episodes(count: int, seed: int = 0, band: float = 0.3, length: int = 8, action_dim: int = 2) -> list[Episode]:
     """``count`` episodes of constant observation (o, −o) and constant mode actions.
 
     The observation carries o with both signs because the U-Net's FiLM passes its
@@ -46,6 +44,6 @@ def nearest_mode(chunks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return distances.argmin(1), distances.min(1)
 
 
-def toy_obs(o: float, count: int) -> "np.ndarray":
+def toy_obs(o: float, count: int) -> np.ndarray:
     """A batch of ``count`` identical toy observation histories (count, 1, 2) for value ``o``."""
     return np.tile(np.array([o, -o], np.float32), (count, 1, 1))

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from typing import Literal, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Literal
 
 import numpy as np
 import torch
@@ -100,7 +101,7 @@ class IQLValue(nn.Module):
         with torch.no_grad():
             return self.v(self._norm(torch.as_tensor(obs, dtype=torch.float32))).squeeze(-1)
 
-    def fit(self, episodes: Sequence[Episode], progress: bool = True) -> "IQLValue":
+    def fit(self, episodes: Sequence[Episode], progress: bool = True) -> IQLValue:
         if not episodes:
             raise ValueError("IQL needs at least one episode")
         if not any(ep.success for ep in episodes):
@@ -188,8 +189,10 @@ def iql_weights(
         pool = list(episodes) + ([] if weight_demos else list(demos))
         keys = obs_keys or pool[0].obs_keys
         value = IQLValue(pool[0].obs_array(keys).shape[1], pool[0].actions.shape[1], config, keys).fit(pool, progress)
-        return [ep.replace(weights=segment_weights(value.value(ep.obs_array(keys)).numpy(), horizon, beta, mode, max_weight))
-                for ep in episodes]
+        return [
+            ep.replace(weights=segment_weights(value.value(ep.obs_array(keys)).numpy(), horizon, beta, mode, max_weight))
+            for ep in episodes
+        ]
 
     return select
 
@@ -208,10 +211,6 @@ def mask_segments(annotations: Mapping[tuple[int, int], Sequence[tuple[int, int]
     """A selector that applies hand-cut segments, keyed by (initial_state_id, attempt); others pass unchanged."""
 
     def select(episodes: Sequence[Episode]) -> list[Episode]:
-        return [
-            ep.replace(mask=frame_mask(len(ep), annotations[ep.key]))
-            if ep.key in annotations else ep
-            for ep in episodes
-        ]
+        return [ep.replace(mask=frame_mask(len(ep), annotations[ep.key])) if ep.key in annotations else ep for ep in episodes]
 
     return select

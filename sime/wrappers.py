@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import copy
-from typing import Any, Callable, SupportsFloat
+from collections.abc import Callable
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.core import ActType, ObsType
 
 ResetCallback = Callable[[int, int], None]
 
@@ -15,7 +17,7 @@ class NonRepeatableResetError(RuntimeError):
     """Raised when an environment does not return to a recorded initial state."""
 
 
-class MultiAttemptWrapper(gym.Wrapper):
+class MultiAttemptWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.utils.RecordConstructorArgs):
     """Reset an environment ``attempts`` times from each initial state before drawing the next.
 
     Resets 0..N−1 share one initial state, reset N draws a new one, and so on; ``info``
@@ -34,6 +36,17 @@ class MultiAttemptWrapper(gym.Wrapper):
     Observation wrappers belong outside this wrapper: the state API returns the unwrapped
     env's observation.
 
+    Args:
+        env: the environment; repeatable through ``get_state``/``reset_to`` or its reset seed.
+        attempts: resets per initial state (the paper's 5 attempts).
+        reset_callback: ``f(initial_state_id, attempt)`` that puts a real scene back; trusted
+            without the observation check.
+        obs_atol: largest difference between a restored and the recorded first observation
+            that still counts as the same state.
+
+    Raises:
+        NonRepeatableResetError: on a repeated reset that does not return to the state.
+
     Example:
         >>> import gymnasium as gym
         >>> env = MultiAttemptWrapper(gym.make("CartPole-v1"), attempts=3)
@@ -46,12 +59,13 @@ class MultiAttemptWrapper(gym.Wrapper):
 
     def __init__(
         self,
-        env: gym.Env,
+        env: gym.Env[ObsType, ActType],
         attempts: int = 5,
         reset_callback: ResetCallback | None = None,
         obs_atol: float = 0.0,
     ):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, attempts=attempts, reset_callback=reset_callback, obs_atol=obs_atol)
+        gym.Wrapper.__init__(self, env)
         if not isinstance(attempts, (int, np.integer)) or isinstance(attempts, bool) or attempts < 1:
             raise ValueError(f"attempts must be a positive int, got {attempts!r}")
         if obs_atol < 0:
@@ -71,7 +85,7 @@ class MultiAttemptWrapper(gym.Wrapper):
         self._state: Any = None
         self._first_obs: Any = None
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[ObsType, dict[str, Any]]:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             self._resets = 0
@@ -112,7 +126,7 @@ class MultiAttemptWrapper(gym.Wrapper):
             )
         return obs, info
 
-    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+    def step(self, action: ActType) -> tuple[ObsType, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info, initial_state_id=self._state_id, attempt=(self._resets - 1) % self.attempts)
         return obs, reward, terminated, truncated, info

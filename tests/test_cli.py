@@ -28,8 +28,10 @@ def test_select_writes_a_mask(tmp_path):
     from sime import Episode
     from sime.storage import read_hdf5, write_hdf5
 
-    eps = [Episode({"o": np.zeros((2, 1))}, np.zeros((2, 1)), success=s, initial_state_id=i // 2, attempt=i % 2)
-           for i, s in enumerate([True, False, True, True])]
+    eps = [
+        Episode({"o": np.zeros((2, 1))}, np.zeros((2, 1)), success=s, initial_state_id=i // 2, attempt=i % 2)
+        for i, s in enumerate([True, False, True, True])
+    ]
     write_hdf5(tmp_path / "eps.hdf5", eps)
     assert main(["select", str(tmp_path / "eps.hdf5"), "-o", str(tmp_path / "sel.hdf5"), "--threshold", "0.6"]) == 0
     kept = read_hdf5(tmp_path / "sel.hdf5", filter_key="selected")
@@ -52,8 +54,18 @@ def test_select_with_manual_mask(tmp_path):
     eps = [Episode({"o": np.zeros((6, 1))}, np.zeros((6, 1)), success=True, initial_state_id=i) for i in range(2)]
     write_hdf5(tmp_path / "eps.hdf5", eps)
     (tmp_path / "cuts.json").write_text(json.dumps({"1:0": [[0, 2], [4, 6]]}))
-    args = ["select", str(tmp_path / "eps.hdf5"), "-o", str(tmp_path / "sel.hdf5"), "--selection", "successes",
-            "--intra", "mask", "--mask-file", str(tmp_path / "cuts.json")]
+    args = [
+        "select",
+        str(tmp_path / "eps.hdf5"),
+        "-o",
+        str(tmp_path / "sel.hdf5"),
+        "--selection",
+        "successes",
+        "--intra",
+        "mask",
+        "--mask-file",
+        str(tmp_path / "cuts.json"),
+    ]
     assert main(args) == 0
     back = read_hdf5(tmp_path / "sel.hdf5", filter_key="selected")
     assert back[0].mask is None and back[1].mask.tolist() == [True, True, False, False, True, True]
@@ -79,8 +91,15 @@ def _full_robomimic_file(path):
     rng = np.random.default_rng(0)
     extra = {"robot0_joint_pos": (7,), "robot0_eef_vel_ang": (3,)}
     shapes = {**{k: s.shape for k, s in spaces.items()}, **extra}
-    eps = [Episode({k: rng.normal(size=(30, *shape)) for k, shape in shapes.items()}, rng.uniform(-1, 1, (30, 7)),
-                   success=True, initial_state_id=i) for i in range(2)]
+    eps = [
+        Episode(
+            {k: rng.normal(size=(30, *shape)) for k, shape in shapes.items()},
+            rng.uniform(-1, 1, (30, 7)),
+            success=True,
+            initial_state_id=i,
+        )
+        for i in range(2)
+    ]
     write_hdf5(path, eps, env_args={"env_name": "Lift", "type": 1, "env_kwargs": {}})
     return list(spaces)
 
@@ -109,8 +128,10 @@ def test_eval_of_a_policy_reading_keys_the_env_lacks_says_which(tmp_path, capsys
     _full_robomimic_file(tmp_path / "lift.hdf5")
     ckpt = tmp_path / "all.pt"
     keys = "robot0_eef_pos,robot0_eef_vel_ang"
-    assert main(["train", str(tmp_path / "lift.hdf5"), "-o", str(ckpt), "--iterations", "2", "--policy", TINY,
-                 "--obs-keys", keys]) == 0
+    assert (
+        main(["train", str(tmp_path / "lift.hdf5"), "-o", str(ckpt), "--iterations", "2", "--policy", TINY, "--obs-keys", keys])
+        == 0
+    )
     capsys.readouterr()
     args = ["eval", str(ckpt), "sime/Lift-v0", "--states", "1", "--attempts", "1", "--num-envs", "1"]
     assert main(args) == 2

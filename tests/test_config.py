@@ -4,7 +4,9 @@ import dataclasses
 import json
 
 import pytest
-from hypothesis import given, settings as hsettings, strategies as st
+from hypothesis import given
+from hypothesis import settings as hsettings
+from hypothesis import strategies as st
 
 from sime.cli import build_parser, main
 from sime.config import ImproveConfig, differences, from_dict, settings
@@ -53,19 +55,27 @@ def test_a_bad_task_does_not_poison_the_folder_and_a_changed_config_names_its_fi
 
 @st.composite
 def configs(draw):
-    return from_dict(ImproveConfig, {
-        "demos": draw(st.integers(1, 50)),
-        "seeds": draw(st.lists(st.integers(0, 9), min_size=1, max_size=4)),
-        "threshold": draw(st.floats(0, 1)),
-        "selection": draw(st.sampled_from(["inter_demo", "successes", "random"])),
-        "exploration": {"kind": draw(st.sampled_from(["modal", "ddim", "action"])),
-                        "noise_scale": draw(st.floats(0, 2)),
-                        "schedule": draw(st.sampled_from(["annealed", "reversed", "constant"]))},
-        "train": {"iterations": draw(st.integers(1, 10**5)), "betas": [draw(st.floats(0, 0.99)), 0.999]},
-        "policy": draw(st.fixed_dictionaries({}, optional={"denoiser": st.sampled_from(["unet", "mlp"]),
-                                                            "horizon": st.sampled_from([8, 16, 20])})),
-        "max_episode_steps": draw(st.none() | st.integers(1, 1000)),
-    })
+    return from_dict(
+        ImproveConfig,
+        {
+            "demos": draw(st.integers(1, 50)),
+            "seeds": draw(st.lists(st.integers(0, 9), min_size=1, max_size=4)),
+            "threshold": draw(st.floats(0, 1)),
+            "selection": draw(st.sampled_from(["inter_demo", "successes", "random"])),
+            "exploration": {
+                "kind": draw(st.sampled_from(["modal", "ddim", "action"])),
+                "noise_scale": draw(st.floats(0, 2)),
+                "schedule": draw(st.sampled_from(["annealed", "reversed", "constant"])),
+            },
+            "train": {"iterations": draw(st.integers(1, 10**5)), "betas": [draw(st.floats(0, 0.99)), 0.999]},
+            "policy": draw(
+                st.fixed_dictionaries(
+                    {}, optional={"denoiser": st.sampled_from(["unet", "mlp"]), "horizon": st.sampled_from([8, 16, 20])}
+                )
+            ),
+            "max_episode_steps": draw(st.none() | st.integers(1, 1000)),
+        },
+    )
 
 
 @hsettings(max_examples=50, deadline=None)
@@ -106,9 +116,23 @@ def test_improve_help_lists_every_setting_with_its_default(capsys):
 def test_setting_flags_merge_over_set_and_the_protocol(tmp_path):
     from sime.cli import improve_config
 
-    args = build_parser().parse_args(["improve", "--protocol", "paper", "--task", "sime/Lift-v0",
-                                      "--set", '{"train": {"iterations": 50, "lr": 0.01}}', "--train.iterations", "7",
-                                      "--seeds", "[3]", "--policy.denoiser", "mlp"])
+    args = build_parser().parse_args(
+        [
+            "improve",
+            "--protocol",
+            "paper",
+            "--task",
+            "sime/Lift-v0",
+            "--set",
+            '{"train": {"iterations": 50, "lr": 0.01}}',
+            "--train.iterations",
+            "7",
+            "--seeds",
+            "[3]",
+            "--policy.denoiser",
+            "mlp",
+        ]
+    )
     config = improve_config(args)
     assert (config.task, config.demos, config.train.iterations, config.train.lr, config.seeds) == ("Lift", 10, 7, 0.01, (3,))
     assert config.policy == {"n_obs_steps": 1, "horizon": 20, "n_action_steps": 20, "denoiser": "mlp"}

@@ -75,10 +75,10 @@ def test_metaworld_restore_is_bitwise_and_success_is_sticky():
     state = env.get_state()
     expert = make_expert("pick-place-v3")
     obs, success_steps = first, []
-    for t in range(150):
+    for _ in range(150):
         obs, _, _, _, info = env.step(expert(obs))
         success_steps.append(info["success"])
-    assert any(success_steps) and all(success_steps[success_steps.index(True):])
+    assert any(success_steps) and all(success_steps[success_steps.index(True) :])
     other = MetaWorldEnv("pick-place-v3", seed=7)
     other.reset()
     assert np.array_equal(other.reset_to(state)[0], first)
@@ -118,8 +118,10 @@ def test_strategies_take_different_paths_and_nuisance_is_off_by_default():
     env = make_env("reach-wall-v3")
     paths = {}
     for strategy in ("over", "left", "right"):
-        runs = [record_expert_episode(env, make_expert("reach-wall-v3", strategy=strategy), 7, np.random.default_rng(i))
-                for i in range(2)]
+        runs = [
+            record_expert_episode(env, make_expert("reach-wall-v3", strategy=strategy), 7, np.random.default_rng(i))
+            for i in range(2)
+        ]
         assert np.array_equal(runs[0].actions, runs[1].actions)  # without nuisance the rng changes nothing
         paths[strategy] = runs[0].observations["obs"][:, :3]
     assert paths["over"][:, 2].max() > 0.25 > paths["left"][:, 2].max()  # over the 0.12 m wall, or beside it

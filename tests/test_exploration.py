@@ -189,8 +189,9 @@ def test_a_timestep_beyond_k_raises_instead_of_silently_not_exploring():
     """A 1000-step model wrapped with the default K = 100 used to get γ = 0 on 9 of 10 steps."""
     from sime import DiffusionPolicy
 
-    policy = DiffusionPolicy(obs_dim=3, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=4, down_dims=(16,),
-                             num_train_timesteps=1000)
+    policy = DiffusionPolicy(
+        obs_dim=3, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=4, down_dims=(16,), num_train_timesteps=1000
+    )
     policy.fit_normalizers(torch.randn(20, 3), torch.randn(20, 2))
     wrapped = ExplorationSampler(policy.model, noise_scale=0.1)
     with pytest.raises(ValueError, match="timestep 950 is outside \\[0, num_train_timesteps=100\\]"):

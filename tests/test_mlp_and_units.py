@@ -13,8 +13,17 @@ from sime.protocol import DIFFERENCES, RELEASED_CODE, merge, paper_config
 from sime.rollout import Exploration, exploring
 from sime.toy import nearest_mode, toy_obs, two_mode_episodes
 
-MLP_TOY = dict(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=8, denoiser="mlp", mlp_width=256,
-               mlp_depth=2, step_embed_dim=32)
+MLP_TOY = dict(
+    obs_dim=2,
+    action_dim=2,
+    horizon=8,
+    n_obs_steps=1,
+    n_action_steps=8,
+    denoiser="mlp",
+    mlp_width=256,
+    mlp_depth=2,
+    step_embed_dim=32,
+)
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +54,9 @@ def test_mlp_denoiser_learns_both_modes_of_the_toy(mlp_policy):
 def test_exploration_sampler_wraps_the_mlp_unchanged(mlp_policy):
     policy, _ = mlp_policy
     plain = sample(policy, -0.8, n=8)
-    policy.model = ExplorationSampler(policy.model, noise_scale=1.5, schedule="constant", generator=torch.Generator().manual_seed(0))
+    policy.model = ExplorationSampler(
+        policy.model, noise_scale=1.5, schedule="constant", generator=torch.Generator().manual_seed(0)
+    )
     try:
         explored = sample(policy, -0.8, n=8)
         assert policy.model.state_dict().keys() == policy.model.denoiser.state_dict().keys()

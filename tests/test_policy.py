@@ -5,8 +5,11 @@ from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from sime import DiffusionPolicy, ExplorationSampler
-from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
-from sime.diffusion.unet import Conv1d, GroupNorm, Mish
+from sime.diffusion import TrainConfig, WindowDataset, cpu_kernels, load_policy, train
+from sime.diffusion.cpu_kernels import ChannelsLastGroupNorm as GroupNorm
+from sime.diffusion.cpu_kernels import FormulaMish as Mish
+from sime.diffusion.cpu_kernels import GemmConv1d as Conv1d
+from sime.diffusion.unet import ConditionalUnet1D
 from sime.toy import nearest_mode, toy_obs, two_mode_episodes
 
 TOY = dict(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=8, down_dims=(64,), step_embed_dim=32)
@@ -17,7 +20,9 @@ def toy_policy(tmp_path_factory):
     torch.manual_seed(0)
     data = WindowDataset(two_mode_episodes(400, seed=0), n_obs_steps=1, horizon=8)
     ckpt = tmp_path_factory.mktemp("toy") / "policy.pt"
-    policy = train(DiffusionPolicy(**TOY), data, TrainConfig(iterations=700, batch_size=64, lr=1e-3, warmup=50), ckpt, progress=False)
+    policy = train(
+        DiffusionPolicy(**TOY), data, TrainConfig(iterations=700, batch_size=64, lr=1e-3, warmup=50), ckpt, progress=False
+    )
     return policy, ckpt
 
 
@@ -47,7 +52,9 @@ def test_checkpoint_loads_and_samples_reproducibly(toy_policy):
 def test_exploration_switches_modes_where_the_policy_is_certain(toy_policy):
     policy, _ = toy_policy
     plain_mode, _ = nearest_mode(sample(policy, -0.8))
-    policy.model = ExplorationSampler(policy.model, noise_scale=1.5, schedule="constant", generator=torch.Generator().manual_seed(0))
+    policy.model = ExplorationSampler(
+        policy.model, noise_scale=1.5, schedule="constant", generator=torch.Generator().manual_seed(0)
+    )
     try:
         explored_mode, _ = nearest_mode(sample(policy, -0.8))
     finally:
@@ -141,3 +148,43 @@ def test_mish_formula_equals_torch_mish(scale, seed):
     reference = torch.nn.functional.mish(x.double())
     assert torch.isfinite(fast).all()
     torch.testing.assert_close(fast.double(), reference, atol=1e-6, rtol=1e-5)
+
+
+def _residual_block(prefix, residual):
+    keys = [f"{prefix}.blocks.{b}.block.{layer}.{p}" for b in (0, 1) for layer in (0, 1) for p in ("weight", "bias")]
+    keys += [f"{prefix}.cond_encoder.1.weight", f"{prefix}.cond_encoder.1.bias"]
+    return keys + ([f"{prefix}.residual_conv.weight", f"{prefix}.residual_conv.bias"] if residual else [])
+
+
+def test_unet_parameter_names_are_those_of_chi_et_al():
+    """diffusion_policy's ConditionalUnet1D(input_dim=2, global_cond_dim=6, diffusion_step_embed_dim=8,
+    down_dims=[16, 32], cond_predict_scale=True): its state dict keys, so its checkpoints load here."""
+    chi = [f"diffusion_step_encoder.{i}.{p}" for i in (1, 3) for p in ("weight", "bias")]
+    chi += _residual_block("down_modules.0.0", True) + _residual_block("down_modules.0.1", False)
+    chi += ["down_modules.0.2.conv.weight", "down_modules.0.2.conv.bias"]
+    chi += _residual_block("down_modules.1.0", True) + _residual_block("down_modules.1.1", False)
+    chi += _residual_block("mid_modules.0", False) + _residual_block("mid_modules.1", False)
+    chi += _residual_block("up_modules.0.0", True) + _residual_block("up_modules.0.1", False)
+    chi += ["up_modules.0.2.conv.weight", "up_modules.0.2.conv.bias"]
+    chi += [f"final_conv.0.block.{layer}.{p}" for layer in (0, 1) for p in ("weight", "bias")]
+    chi += ["final_conv.1.weight", "final_conv.1.bias"]
+    unet = ConditionalUnet1D(2, 6, down_dims=(16, 32), step_embed_dim=8)
+    state = unet.state_dict()
+    assert sorted(state) == sorted(chi)
+    assert state["down_modules.1.0.cond_encoder.1.weight"].shape == (2 * 32, 8 + 6)  # FiLM scale and bias
+    assert state["up_modules.0.2.conv.weight"].shape == (16, 16, 4)  # ConvTranspose1d(16, 16, 4, 2, 1)
+    unet.load_state_dict({k: torch.randn_like(v) for k, v in state.items()})
+
+
+def test_cpu_kernels_switch_changes_speed_paths_not_results():
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(**TOY).eval()
+    obs = torch.randn(3, 1, 2)
+    kinds = {type(m).__name__ for m in policy.model.modules()}
+    assert {"GemmConv1d", "ChannelsLastGroupNorm", "FormulaMish"} <= kinds
+    fast = policy.predict_action(obs, torch.Generator().manual_seed(1))
+    cpu_kernels.install(policy.model, kernels=())
+    assert not {"GemmConv1d", "ChannelsLastGroupNorm", "FormulaMish"} & {type(m).__name__ for m in policy.model.modules()}
+    torch.testing.assert_close(policy.predict_action(obs, torch.Generator().manual_seed(1)), fast, atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="unknown kernels"):
+        cpu_kernels.install(policy.model, kernels=("gemm",))

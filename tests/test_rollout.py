@@ -11,8 +11,8 @@ import torch
 pytest.importorskip("metaworld")
 
 from sime import DiffusionPolicy, ExplorationSampler  # noqa: E402
-from sime.envs import make_env  # noqa: E402
 from sime.config import ImproveConfig  # noqa: E402
+from sime.envs import make_env  # noqa: E402
 from sime.loop import run_improve  # noqa: E402
 from sime.metrics import success_summary  # noqa: E402
 from sime.report import comparison_table, write_report  # noqa: E402
@@ -32,12 +32,26 @@ def policy():
 
 def test_collect_tags_attempts_and_resumes(policy, tmp_path):
     store = EpisodeStore(tmp_path / "eps.hdf5")
-    episodes = collect(policy, ENV, num_states=3, attempts=2, seed=5, store=store, num_envs=2, progress=False,
-                       exploration=Exploration("modal", noise_scale=0.5), metadata={"round": 0})
+    episodes = collect(
+        policy,
+        ENV,
+        num_states=3,
+        attempts=2,
+        seed=5,
+        store=store,
+        num_envs=2,
+        progress=False,
+        exploration=Exploration("modal", noise_scale=0.5),
+        metadata={"round": 0},
+    )
     assert [(e.initial_state_id, e.attempt) for e in episodes] == [(s, a) for s in range(3) for a in range(2)]
     assert all(len(e) == 24 and e.actions.shape == (24, 4) for e in episodes)
-    assert episodes[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.5, "noise_units": "raw",
-                                                    "schedule": "annealed"}
+    assert episodes[0].metadata["exploration"] == {
+        "kind": "modal",
+        "noise_scale": 0.5,
+        "noise_units": "raw",
+        "schedule": "annealed",
+    }
     # attempts of one state start identically; different states do not
     first = [e.observations["obs"][0] for e in episodes]
     assert np.array_equal(first[0], first[1]) and not np.array_equal(first[0], first[2])
@@ -60,8 +74,9 @@ class _InterruptedStore(EpisodeStore):
             raise KeyboardInterrupt
 
 
-@pytest.mark.parametrize("exploration", [Exploration("modal", noise_scale=0.5, noise_units="normalized"),
-                                         Exploration("ddim", eta=1.0)])
+@pytest.mark.parametrize(
+    "exploration", [Exploration("modal", noise_scale=0.5, noise_units="normalized"), Exploration("ddim", eta=1.0)]
+)
 def test_killed_and_resumed_collection_equals_an_uninterrupted_one(policy, tmp_path, exploration):
     run = partial(collect, policy, ENV, 5, 2, exploration, 3, num_envs=2, progress=False)
     whole = run(EpisodeStore(tmp_path / "whole.hdf5"))
@@ -94,9 +109,18 @@ def test_exploring_restores_the_denoiser(policy):
 
 
 def test_improve_runs_end_to_end_and_resumes(tmp_path):
-    cfg = ImproveConfig(task="reach-v3", demos=2, collect_states=2, collect_attempts=2, eval_states=2, eval_attempts=2,
-                        train={"iterations": 20, "batch_size": 16}, max_episode_steps=20, num_envs=2,
-                        policy={"down_dims": [16, 32], "step_embed_dim": 16})
+    cfg = ImproveConfig(
+        task="reach-v3",
+        demos=2,
+        collect_states=2,
+        collect_attempts=2,
+        eval_states=2,
+        eval_attempts=2,
+        train={"iterations": 20, "batch_size": 16},
+        max_episode_steps=20,
+        num_envs=2,
+        policy={"down_dims": [16, 32], "step_embed_dim": 16},
+    )
     results = run_improve(cfg, tmp_path, progress=False)
     rounds = results["seeds"]["0"]["rounds"]
     assert set(rounds[1]) == {"baseline", "sime"} and rounds[0]["init"]["episodes"] == 4
@@ -104,7 +128,13 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
     table = write_report(tmp_path)
     assert "SIME" in table
     comparison = comparison_table([tmp_path, tmp_path]).splitlines()
-    assert len(comparison) == 3 and "kind=modal" in comparison[1] and "inter_demo" in comparison[1] and (tmp_path / "diversity.png").exists() and (tmp_path / "trajectories.png").exists()
+    assert (
+        len(comparison) == 3
+        and "kind=modal" in comparison[1]
+        and "inter_demo" in comparison[1]
+        and (tmp_path / "diversity.png").exists()
+        and (tmp_path / "trajectories.png").exists()
+    )
     collected = read_hdf5(tmp_path / "seed0/round0/sime/collect.hdf5")
     assert {e.metadata["arm"] for e in collected} == {"sime"} and collected[0].metadata["exploration"]["kind"] == "modal"
     stamp = (tmp_path / "seed0/round1/sime/policy.pt").stat().st_mtime
@@ -134,10 +164,18 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
     assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
 
 
-@pytest.mark.parametrize("bad,match", [({"demos": 0}, "demos"), ({"selection": "best"}, "'best'"),
-                                       ({"threshold": 2.0}, "threshold"), ({"policy": {"width": 3}}, "width"),
-                                       ({"arms": ("sime", "oracle")}, "oracle"), ({"arms": ()}, "arms"),
-                                       ({"demo_strategies": "random"}, "demo_strategies")])
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ({"demos": 0}, "demos"),
+        ({"selection": "best"}, "'best'"),
+        ({"threshold": 2.0}, "threshold"),
+        ({"policy": {"width": 3}}, "width"),
+        ({"arms": ("sime", "oracle")}, "oracle"),
+        ({"arms": ()}, "arms"),
+        ({"demo_strategies": "random"}, "demo_strategies"),
+    ],
+)
 def test_bad_config_fails_before_work(bad, match):
     with pytest.raises(ValueError, match=match):
         ImproveConfig(**bad)
@@ -146,8 +184,10 @@ def test_bad_config_fails_before_work(bad, match):
 def test_success_summary_counts_states():
     from sime import Episode
 
-    eps = [Episode({"o": np.zeros((1, 1))}, np.zeros((1, 1)), success=s, initial_state_id=i // 2, attempt=i % 2)
-           for i, s in enumerate([True, True, False, True, False, False])]
+    eps = [
+        Episode({"o": np.zeros((1, 1))}, np.zeros((1, 1)), success=s, initial_state_id=i // 2, attempt=i % 2)
+        for i, s in enumerate([True, True, False, True, False, False])
+    ]
     summary = success_summary(eps)
     assert summary["per_state_successes"] == [2, 1, 0] and summary["success_rate"] == pytest.approx(0.5)
     assert summary["all_success"] == pytest.approx(1 / 3) and summary["all_failure"] == pytest.approx(1 / 3)
@@ -156,9 +196,18 @@ def test_success_summary_counts_states():
 def test_paper_protocol_runs_the_loop_with_the_mlp_and_evaluates_in_sample(tmp_path):
     from sime.protocol import paper_config
 
-    small = {"demos": 3, "seeds": [0], "collect_states": 2, "collect_attempts": 2, "eval_states": 2, "eval_attempts": 1,
-             "train": {"iterations": 20, "batch_size": 16, "warmup": 5}, "max_episode_steps": 25, "num_envs": 2,
-             "policy": {"denoiser": "mlp", "mlp_width": 32, "mlp_depth": 1, "step_embed_dim": 16}}
+    small = {
+        "demos": 3,
+        "seeds": [0],
+        "collect_states": 2,
+        "collect_attempts": 2,
+        "eval_states": 2,
+        "eval_attempts": 1,
+        "train": {"iterations": 20, "batch_size": 16, "warmup": 5},
+        "max_episode_steps": 25,
+        "num_envs": 2,
+        "policy": {"denoiser": "mlp", "mlp_width": 32, "mlp_depth": 1, "step_embed_dim": 16},
+    }
     cfg = paper_config("reach-wall-v3", small)
     results = run_improve(cfg, tmp_path, progress=False)
     init = results["seeds"]["0"]["rounds"][0]["init"]
@@ -167,8 +216,12 @@ def test_paper_protocol_runs_the_loop_with_the_mlp_and_evaluates_in_sample(tmp_p
     in_sample = read_hdf5(tmp_path / "seed0/round0/init/eval_in_sample.hdf5")
     first = {e.initial_state_id: e.observations["obs"][0] for e in collected}
     assert all(np.array_equal(e.observations["obs"][0], first[e.initial_state_id]) for e in in_sample)
-    assert collected[0].metadata["exploration"] == {"kind": "modal", "noise_scale": 0.01, "noise_units": "raw",
-                                                    "schedule": "annealed"}
+    assert collected[0].metadata["exploration"] == {
+        "kind": "modal",
+        "noise_scale": 0.01,
+        "noise_units": "raw",
+        "schedule": "annealed",
+    }
     assert {d.metadata["strategy"] for d in read_hdf5(tmp_path / "demos.hdf5")} == {"over", "left", "right"}
 
 
@@ -179,8 +232,10 @@ def test_result_table_shows_collection_and_selection_and_warns_when_nothing_was_
     def entry(rate, selected):
         return {"collected": {"success_rate": 0.2}, "selected": selected, "eval": {"success_rate": rate}}
 
-    results = {"config": {"task": "t", "eval_states": 2, "eval_attempts": 5, "collect_states": 3, "collect_attempts": 5},
-               "seeds": {"0": {"rounds": [{"init": {"success_rate": 0.5}}, {"baseline": entry(0.4, 0), "sime": entry(0.6, 4)}]}}}
+    results = {
+        "config": {"task": "t", "eval_states": 2, "eval_attempts": 5, "collect_states": 3, "collect_attempts": 5},
+        "seeds": {"0": {"rounds": [{"init": {"success_rate": 0.5}}, {"baseline": entry(0.4, 0), "sime": entry(0.6, 4)}]}},
+    }
     results["summary"] = summarize(results)
     table = result_table(results)
     assert "collected" in table and "selected" in table

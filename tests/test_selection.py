@@ -1,10 +1,11 @@
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
+from strategies import episodes
 
 from sime import Episode
 from sime.selection import compose, inter_demo, keep_mask, random_subset, state_success_rates, successes
-from strategies import episodes
 
 batches = st.lists(episodes(max_len=2), max_size=30)
 

@@ -9,11 +9,12 @@ import time
 import h5py
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from strategies import episodes, unique_keyed
 
 from sime import Episode
 from sime.storage import EpisodeStore, mask_names, read_env_args, read_hdf5, write_hdf5
-from strategies import episodes, unique_keyed
 
 
 def assert_same(a: Episode, b: Episode):
@@ -40,9 +41,7 @@ def test_round_trip(tmp_path, eps, data):
     assert len(back) == len(eps)
     for a, b in zip(eps, back):
         assert_same(a, b)
-    assert [ep.initial_state_id for ep in read_hdf5(path, filter_key="kept")] == [
-        eps[i].initial_state_id for i in sorted(mask)
-    ]
+    assert [ep.initial_state_id for ep in read_hdf5(path, filter_key="kept")] == [eps[i].initial_state_id for i in sorted(mask)]
     assert read_env_args(path) == {"env_name": "Lift"}
     assert mask_names(path) == ["kept"]
 

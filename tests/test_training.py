@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from sime import DiffusionPolicy, Episode
-from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
+from sime.diffusion import TrainConfig, WindowDataset, train
 from sime.diffusion.agent import PolicyAgent
 from sime.toy import two_mode_episodes
 

@@ -16,8 +16,12 @@ def walk(x0, moves, success, state_id):
     xs = [x0]
     for m in moves[:-1]:
         xs.append(xs[-1] + m)
-    return Episode({"obs": np.array(xs, np.float32)[:, None]}, np.array(moves, np.float32)[:, None],
-                   success=success, initial_state_id=state_id)
+    return Episode(
+        {"obs": np.array(xs, np.float32)[:, None]},
+        np.array(moves, np.float32)[:, None],
+        success=success,
+        initial_state_id=state_id,
+    )
 
 
 def corridor(seed=0):
@@ -65,12 +69,12 @@ def test_detour_windows_weigh_less_than_progress_windows(value):
     for ep in detours:
         w = segment_weights(v.value(ep.obs_array()).numpy(), horizon, beta=0.1)
         start, stop = ep.metadata["detour"]
-        detour_w += list(w[start:stop - horizon + 1])
-        progress_w += list(w[stop + 2:stop + 8])
+        detour_w += list(w[start : stop - horizon + 1])
+        progress_w += list(w[stop + 2 : stop + 8])
     assert np.mean(progress_w) > 3 * np.mean(detour_w), (np.mean(progress_w), np.mean(detour_w))
     binary = segment_weights(v.value(detours[0].obs_array()).numpy(), horizon, mode="binary")
     start, stop = detours[0].metadata["detour"]
-    assert binary[start:stop - horizon + 1].sum() == 0 and binary[stop + 2:stop + 6].all()
+    assert binary[start : stop - horizon + 1].sum() == 0 and binary[stop + 2 : stop + 6].all()
 
 
 def test_iql_weights_composes_with_inter_demo():
@@ -78,17 +82,29 @@ def test_iql_weights_composes_with_inter_demo():
     pairs = [fail.replace(initial_state_id=ep.initial_state_id) for ep, fail in zip(detours[:4], failures)]
     select = compose(inter_demo(0.6), iql_weights(demos=straight[:5], config=IQLConfig(hidden=(32,), iterations=200), horizon=4))
     kept = select(detours[:4] + pairs)  # every state: one success, one failure
-    assert len(kept) == 4 and all(ep.success for ep in kept) and all(ep.weights is not None and len(ep.weights) == len(ep) for ep in kept)
+    assert (
+        len(kept) == 4
+        and all(ep.success for ep in kept)
+        and all(ep.weights is not None and len(ep.weights) == len(ep) for ep in kept)
+    )
 
 
 def test_weighted_training_avoids_the_down_weighted_mode():
     episodes = two_mode_episodes(400, seed=0)
-    weighted = [ep.replace(weights=np.full(len(ep), 0.05 if ep.metadata["mode"] == 1 and abs(ep.observations["obs"][0, 0]) <= 0.3 else 1.0))
-                for ep in episodes]
+    weighted = [
+        ep.replace(
+            weights=np.full(len(ep), 0.05 if ep.metadata["mode"] == 1 and abs(ep.observations["obs"][0, 0]) <= 0.3 else 1.0)
+        )
+        for ep in episodes
+    ]
     torch.manual_seed(0)
-    policy = DiffusionPolicy(obs_dim=2, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=8, down_dims=(64,), step_embed_dim=32)
+    policy = DiffusionPolicy(
+        obs_dim=2, action_dim=2, horizon=8, n_obs_steps=1, n_action_steps=8, down_dims=(64,), step_embed_dim=32
+    )
     policy = train(policy, WindowDataset(weighted, 1, 8), TrainConfig(iterations=700, lr=1e-3, warmup=50), progress=False)
-    mode, dist = nearest_mode(policy.predict_action(torch.from_numpy(toy_obs(0.0, 300)), torch.Generator().manual_seed(0)).numpy())
+    mode, dist = nearest_mode(
+        policy.predict_action(torch.from_numpy(toy_obs(0.0, 300)), torch.Generator().manual_seed(0)).numpy()
+    )
     assert mode.mean() < 0.25, f"mode B share {mode.mean():.2f} (about 0.5 without weights)"
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -27,9 +27,11 @@ def check_observation_space(config, space: gym.Space) -> None:
     if isinstance(space, gym.spaces.Dict):
         missing = [k for k in config.obs_keys or () if k not in space.spaces]
         if config.obs_keys is None or missing:
-            raise ValueError(f"the policy reads observation keys {list(config.obs_keys or [])} but the env gives "
-                             f"{list(space.spaces)} (missing {missing}); train on the env's keys "
-                             "(`sime train --obs-keys`) or evaluate on the task the policy was trained for")
+            raise ValueError(
+                f"the policy reads observation keys {list(config.obs_keys or [])} but the env gives "
+                f"{list(space.spaces)} (missing {missing}); train on the env's keys "
+                "(`sime train --obs-keys`) or evaluate on the task the policy was trained for"
+            )
         size = sum(int(np.prod(space.spaces[k].shape)) for k in config.obs_keys)
     else:
         size = int(np.prod(space.shape))

@@ -49,7 +49,9 @@ class MLPDenoiser(nn.Module):
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         self.action_dim, self.horizon, self.global_cond_dim = action_dim, horizon, global_cond_dim
         self.step_encoder = nn.Sequential(
-            SinusoidalStepEmbedding(step_embed_dim), nn.Linear(step_embed_dim, 2 * step_embed_dim), nn.Mish(),
+            SinusoidalStepEmbedding(step_embed_dim),
+            nn.Linear(step_embed_dim, 2 * step_embed_dim),
+            nn.Mish(),
             nn.Linear(2 * step_embed_dim, step_embed_dim),
         )
         cond_dim = step_embed_dim + global_cond_dim
@@ -57,7 +59,9 @@ class MLPDenoiser(nn.Module):
         self.blocks = nn.ModuleList(FiLMResidualBlock(width, cond_dim) for _ in range(depth))
         self.output = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, horizon * action_dim))
 
-    def forward(self, sample: torch.Tensor, timestep: int | torch.Tensor, global_cond: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, sample: torch.Tensor, timestep: int | torch.Tensor, global_cond: torch.Tensor | None = None
+    ) -> torch.Tensor:
         batch = sample.shape[0]
         if sample.shape[1:] != (self.horizon, self.action_dim):
             raise ValueError(f"sample must have shape (batch, {self.horizon}, {self.action_dim}), got {tuple(sample.shape)}")

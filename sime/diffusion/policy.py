@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Literal, Sequence
+from collections.abc import Sequence
+from typing import Any, Literal
 
 import torch
 from torch import nn
 
+from sime.diffusion import cpu_kernels
 from sime.diffusion.mlp import MLPDenoiser
 from sime.diffusion.scheduler import DDIMSampler
 from sime.diffusion.unet import ConditionalUnet1D
@@ -65,8 +67,7 @@ class DiffusionPolicyConfig:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
             raise ValueError(
-                f"n_obs_steps - 1 + n_action_steps = {self.n_obs_steps - 1 + self.n_action_steps} "
-                f"exceeds horizon={self.horizon}"
+                f"n_obs_steps - 1 + n_action_steps = {self.n_obs_steps - 1 + self.n_action_steps} exceeds horizon={self.horizon}"
             )
         if self.denoiser not in ("unet", "mlp"):
             raise ValueError(f"denoiser must be 'unet' or 'mlp', got {self.denoiser!r}")
@@ -78,7 +79,7 @@ class DiffusionPolicyConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def for_episodes(cls, episodes: Sequence[Any], **settings: Any) -> "DiffusionPolicyConfig":
+    def for_episodes(cls, episodes: Sequence[Any], **settings: Any) -> DiffusionPolicyConfig:
         """The config for training on ``episodes``: their sizes, their observation keys unless
         ``settings`` names ``obs_keys``, and the other ``settings``."""
         keys = tuple(settings.pop("obs_keys", None) or episodes[0].obs_keys)
@@ -95,7 +96,7 @@ class MinMaxNormalizer(nn.Module):
         self.register_buffer("offset", torch.zeros(dim))
 
     @torch.no_grad()
-    def fit(self, data: torch.Tensor, eps: float = 1e-4) -> "MinMaxNormalizer":
+    def fit(self, data: torch.Tensor, eps: float = 1e-4) -> MinMaxNormalizer:
         data = data.reshape(-1, data.shape[-1]).float()
         low, high = data.min(0).values, data.max(0).values
         span = high - low
@@ -190,9 +191,7 @@ class DiffusionPolicy(nn.Module):
         return self.obs_encoder(self.obs_normalizer.normalize(obs))
 
     @torch.inference_mode()
-    def sample_chunk(
-        self, obs: torch.Tensor, generator: Generator = None, eta: float = 0.0
-    ) -> torch.Tensor:
+    def sample_chunk(self, obs: torch.Tensor, generator: Generator = None, eta: float = 0.0) -> torch.Tensor:
         """The full denoised chunk (B, horizon, action_dim) in normalized units."""
         cond = self.encode(obs.to(self.obs_normalizer.scale.dtype))
         shape = (obs.shape[0], self.config.horizon, self.config.action_dim)
@@ -245,10 +244,14 @@ class DiffusionPolicy(nn.Module):
 
 def _make_denoiser(config: DiffusionPolicyConfig, cond_dim: int) -> nn.Module:
     if config.denoiser == "mlp":
-        return MLPDenoiser(config.action_dim, config.horizon, cond_dim, config.mlp_width, config.mlp_depth, config.step_embed_dim)
-    return ConditionalUnet1D(
-        config.action_dim, cond_dim, config.down_dims, config.kernel_size, config.n_groups, config.step_embed_dim
-    )
+        model = MLPDenoiser(
+            config.action_dim, config.horizon, cond_dim, config.mlp_width, config.mlp_depth, config.step_embed_dim
+        )
+    else:
+        model = ConditionalUnet1D(
+            config.action_dim, cond_dim, config.down_dims, config.kernel_size, config.n_groups, config.step_embed_dim
+        )
+    return cpu_kernels.install(model)
 
 
 def describe_mismatch(saved: dict[str, Any], wanted: DiffusionPolicyConfig, fields: Sequence[str] | None = None) -> list[str]:

@@ -21,9 +21,7 @@ def squared_cosine_betas(num_train_timesteps: int, max_beta: float = 0.999) -> t
         return math.cos((s + 0.008) / 1.008 * math.pi / 2) ** 2
 
     k = num_train_timesteps
-    return torch.tensor(
-        [min(1 - alpha_bar((i + 1) / k) / alpha_bar(i / k), max_beta) for i in range(k)], dtype=torch.float64
-    )
+    return torch.tensor([min(1 - alpha_bar((i + 1) / k) / alpha_bar(i / k), max_beta) for i in range(k)], dtype=torch.float64)
 
 
 class DDIMSampler:

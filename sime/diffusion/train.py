@@ -6,8 +6,9 @@ import copy
 import dataclasses
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 from tqdm.auto import tqdm
@@ -122,8 +123,7 @@ def train(
         if checkpoint is not None and (step % config.checkpoint_every == 0 or step == config.iterations):
             save_checkpoint(checkpoint, policy, ema, optimizer, scheduler, generator, step, config, metadata)
         if checkpoint is not None and step in snapshots:
-            save_checkpoint(snapshot_path(checkpoint, step), policy, ema, optimizer, scheduler, generator, step, config,
-                            metadata)
+            save_checkpoint(snapshot_path(checkpoint, step), policy, ema, optimizer, scheduler, generator, step, config, metadata)
     bar.close()
     return ema.eval()
 
@@ -189,8 +189,12 @@ def checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """What a checkpoint records besides weights: ``step``, the ``train`` settings, the policy's
     ``obs_keys``, and the ``metadata`` it was trained with (``task`` for sime's own)."""
     payload = _load(Path(path))
-    return {"step": int(payload["step"]), "train": payload["train_config"],
-            "obs_keys": payload["policy_config"].get("obs_keys"), **payload.get("metadata", {})}
+    return {
+        "step": int(payload["step"]),
+        "train": payload["train_config"],
+        "obs_keys": payload["policy_config"].get("obs_keys"),
+        **payload.get("metadata", {}),
+    }
 
 
 def _load(path: Path) -> dict[str, Any]:

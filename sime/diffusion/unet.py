@@ -1,12 +1,18 @@
-"""Chi et al.'s conditional 1-D temporal U-Net (Diffusion Policy, 2023), FiLM-conditioned."""
+"""Chi et al.'s conditional 1-D temporal U-Net (Diffusion Policy, 2023), FiLM-conditioned.
+
+Module and parameter names follow ``diffusion_policy.model.diffusion.conditional_unet1d``
+(``diffusion_step_encoder``, ``down_modules``, ``mid_modules``, ``up_modules``,
+``final_conv``; ``blocks``, ``cond_encoder``, ``residual_conv`` in each residual block), so a
+U-Net state dict from a diffusion_policy checkpoint loads here. Faster inference kernels
+live in :mod:`sime.diffusion.cpu_kernels`.
+"""
 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 
@@ -24,7 +30,10 @@ class SinusoidalStepEmbedding(nn.Module):
 
 
 def step_and_global_conditioning(
-    step_encoder: nn.Module, sample: torch.Tensor, timestep: int | torch.Tensor, global_cond: torch.Tensor | None,
+    step_encoder: nn.Module,
+    sample: torch.Tensor,
+    timestep: int | torch.Tensor,
+    global_cond: torch.Tensor | None,
     global_cond_dim: int,
 ) -> torch.Tensor:
     """The denoiser's conditioning: the step embedding of k, then z (checked to be (B, global_cond_dim))."""
@@ -38,92 +47,37 @@ def step_and_global_conditioning(
     return torch.cat([cond, global_cond.to(cond.dtype)], dim=-1)
 
 
-class Conv1d(nn.Conv1d):
-    """``nn.Conv1d`` (same parameters) that, without autograd, runs as one GEMM over unfolded windows.
-
-    On a CPU, at the batch sizes of batched rollouts (about 8), one GEMM beats the convolution
-    kernels by 1.3–1.6× (benchmarks/policy_speed.py, ``gemm_conv_on_over_off_b8``); for training, whose backward
-    through ``unfold`` is slower, it keeps ``nn.Conv1d``'s path. Set ``Conv1d.gemm = False`` to
-    always use that path.
-    """
-
-    gemm: bool = True
-    _columns_cache: tuple | None = None  # (weight, (version, data pointer), weight as columns)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        plain = self.stride == (1,) and self.dilation == (1,) and self.groups == 1 and self.padding_mode == "zeros"
-        if not (self.gemm and plain) or torch.is_grad_enabled():
-            return super().forward(x)
-        k, pad = self.kernel_size[0], self.padding[0]
-        windows = F.pad(x.transpose(1, 2), (0, 0, pad, pad)).unfold(1, k, 1).transpose(2, 3)  # (B, L, k, C_in)
-        # In (k, C_in) order the copy moves runs of C_in floats: 3–7× faster than weight's own (C_in, k) order.
-        # Without .contiguous() the reshape is a view with overlapping rows, which F.linear runs as slow per-row bmm.
-        columns = windows.reshape(x.shape[0], windows.shape[1], -1).contiguous()
-        return F.linear(columns, self._columns_weight(), self.bias).transpose(1, 2)
-
-    def _columns_weight(self) -> torch.Tensor:
-        """``weight`` as (C_out, k·C_in), copied again only when the weight is replaced or changed in place."""
-        weight = self.weight
-        if weight.is_inference():  # made under inference_mode: no version counter to notice in-place changes
-            return _as_columns(weight)
-        stamp = (weight._version, weight.data_ptr())
-        cached = self._columns_cache
-        if cached is None or cached[0] is not weight or cached[1] != stamp:
-            cached = self._columns_cache = (weight, stamp, _as_columns(weight))
-        return cached[2]
-
-
-def _as_columns(weight: torch.Tensor) -> torch.Tensor:
-    """A (C_out, C_in, k) convolution weight as (C_out, k·C_in), the order of the GEMM's columns."""
-    return weight.detach().transpose(1, 2).reshape(weight.shape[0], -1)
-
-
-class GroupNorm(nn.GroupNorm):
-    """``nn.GroupNorm`` that, without autograd, keeps a channels-last (B, C, L) input channels-last.
-
-    The GEMM convolution returns a (B, L, C) tensor seen as (B, C, L). Torch's NHWC group-norm
-    kernel normalizes it without the transposing copy that the plain kernel makes, and the next
-    convolution's windows then need none either: 7–10 % off a batch-50 forward here. Set
-    ``GroupNorm.channels_last = False`` to always use the plain kernel.
-    """
-
-    channels_last: bool = True
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        keeps_layout = self.channels_last and x.dim() == 3 and x.transpose(1, 2).is_contiguous()
-        if torch.is_grad_enabled() or not keeps_layout:
-            return super().forward(x)
-        nhwc = x.transpose(1, 2).unsqueeze(2).permute(0, 3, 1, 2)  # (B, C, L, 1) in channels-last memory
-        return F.group_norm(nhwc, self.num_groups, self.weight, self.bias, self.eps).squeeze(-1)
-
-
-class Mish(nn.Mish):
-    """``nn.Mish`` that, without autograd, computes large inputs with a formula 2.5–3.5× faster on a CPU.
-
-    x·tanh(softplus x) = x·n/(n + 2) with n = eˣ(eˣ + 2). Torch's CPU Mish kernel costs about 6 ns an
-    element here, the formula's seven elementwise ops about 1.5 ns plus 25 µs of dispatch; the two cross
-    between 4 k and 8 k elements.
-    """
-
-    min_formula_numel: int = 8192
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if torch.is_grad_enabled() or x.numel() < self.min_formula_numel:
-            return F.mish(x)
-        e = x.clamp(max=20).exp_()  # above 20, n/(n + 2) is 1 in float32; the clamp keeps n finite
-        n = (e + 2).mul_(e)
-        return n.div_(n + 2).mul_(x)
-
-
-class Conv1dBlock(nn.Sequential):
+class Conv1dBlock(nn.Module):
     """Conv1d → GroupNorm → Mish."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, n_groups: int):
-        super().__init__(
-            Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
-            GroupNorm(n_groups, out_channels),
-            Mish(),
+        super().__init__()
+        self.block = nn.Sequential(
+            nn.Conv1d(in_channels, out_channels, kernel_size, padding=kernel_size // 2),
+            nn.GroupNorm(n_groups, out_channels),
+            nn.Mish(),
         )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.block(x)
+
+
+class Downsample1d(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.conv = nn.Conv1d(dim, dim, 3, 2, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv(x)
+
+
+class Upsample1d(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.conv = nn.ConvTranspose1d(dim, dim, 4, 2, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.conv(x)
 
 
 class ConditionalResidualBlock1D(nn.Module):
@@ -131,15 +85,19 @@ class ConditionalResidualBlock1D(nn.Module):
 
     def __init__(self, in_channels: int, out_channels: int, cond_dim: int, kernel_size: int, n_groups: int):
         super().__init__()
-        self.block1 = Conv1dBlock(in_channels, out_channels, kernel_size, n_groups)
-        self.block2 = Conv1dBlock(out_channels, out_channels, kernel_size, n_groups)
-        self.film = nn.Sequential(Mish(), nn.Linear(cond_dim, 2 * out_channels))
-        self.residual = Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
+        self.blocks = nn.ModuleList(
+            [
+                Conv1dBlock(in_channels, out_channels, kernel_size, n_groups),
+                Conv1dBlock(out_channels, out_channels, kernel_size, n_groups),
+            ]
+        )
+        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * out_channels))
+        self.residual_conv = nn.Conv1d(in_channels, out_channels, 1) if in_channels != out_channels else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
-        out = self.block1(x) * scale + bias
-        return self.block2(out) + self.residual(x)
+        scale, bias = self.cond_encoder(cond).unsqueeze(-1).chunk(2, dim=1)  # FiLM: γ ⊙ h + β
+        out = self.blocks[0](x) * scale + bias
+        return self.blocks[1](out) + self.residual_conv(x)
 
 
 class ConditionalUnet1D(nn.Module):
@@ -165,10 +123,10 @@ class ConditionalUnet1D(nn.Module):
         bad = [d for d in down_dims if d % n_groups]
         if bad:
             raise ValueError(f"every down_dims entry must be divisible by n_groups={n_groups}, got {bad}")
-        self.step_encoder = nn.Sequential(
+        self.diffusion_step_encoder = nn.Sequential(
             SinusoidalStepEmbedding(step_embed_dim),
             nn.Linear(step_embed_dim, 4 * step_embed_dim),
-            Mish(),
+            nn.Mish(),
             nn.Linear(4 * step_embed_dim, step_embed_dim),
         )
         cond_dim = step_embed_dim + global_cond_dim
@@ -178,17 +136,16 @@ class ConditionalUnet1D(nn.Module):
         def block(i: int, o: int) -> ConditionalResidualBlock1D:
             return ConditionalResidualBlock1D(i, o, cond_dim, kernel_size, n_groups)
 
-        self.down = nn.ModuleList(
-            nn.ModuleList([block(i, o), block(o, o), nn.Conv1d(o, o, 3, 2, 1) if n < len(levels) - 1 else nn.Identity()])
+        self.down_modules = nn.ModuleList(
+            nn.ModuleList([block(i, o), block(o, o), Downsample1d(o) if n < len(levels) - 1 else nn.Identity()])
             for n, (i, o) in enumerate(levels)
         )
-        self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
-        self.up = nn.ModuleList(
-            nn.ModuleList([block(2 * o, i), block(i, i), nn.ConvTranspose1d(i, i, 4, 2, 1)])
-            for i, o in reversed(levels[1:])
+        self.mid_modules = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
+        self.up_modules = nn.ModuleList(
+            nn.ModuleList([block(2 * o, i), block(i, i), Upsample1d(i)]) for i, o in reversed(levels[1:])
         )
-        self.final = nn.Sequential(
-            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), Conv1d(down_dims[0], action_dim, 1)
+        self.final_conv = nn.Sequential(
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], action_dim, 1)
         )
         self.global_cond_dim = global_cond_dim
         self.downsampling_factor = 2 ** (len(down_dims) - 1)
@@ -196,16 +153,16 @@ class ConditionalUnet1D(nn.Module):
     def forward(
         self, sample: torch.Tensor, timestep: int | torch.Tensor, global_cond: torch.Tensor | None = None
     ) -> torch.Tensor:
-        cond = step_and_global_conditioning(self.step_encoder, sample, timestep, global_cond, self.global_cond_dim)
+        cond = step_and_global_conditioning(self.diffusion_step_encoder, sample, timestep, global_cond, self.global_cond_dim)
         x = sample.transpose(1, 2)
         skips = []
-        for first, second, downsample in self.down:
+        for first, second, downsample in self.down_modules:
             x = second(first(x, cond), cond)
             skips.append(x)
             x = downsample(x)
-        for layer in self.mid:
+        for layer in self.mid_modules:
             x = layer(x, cond)
-        for first, second, upsample in self.up:
+        for first, second, upsample in self.up_modules:
             x = torch.cat([x, skips.pop()], dim=1)
             x = upsample(second(first(x, cond), cond))
-        return self.final(x).transpose(1, 2)
+        return self.final_conv(x).transpose(1, 2)

@@ -18,8 +18,17 @@ import gymnasium as gym
 from sime.envs.metaworld import MAX_EPISODE_STEPS, MetaWorldEnv, task_names
 from sime.envs.robomimic import TASKS, RobomimicEnv, low_dim_keys
 
-__all__ = ["MetaWorldEnv", "RobomimicEnv", "all_tasks", "canonical_task", "env_id", "low_dim_keys", "make_env",
-           "register_envs", "task_names"]
+__all__ = [
+    "MetaWorldEnv",
+    "RobomimicEnv",
+    "all_tasks",
+    "canonical_task",
+    "env_id",
+    "low_dim_keys",
+    "make_env",
+    "register_envs",
+    "task_names",
+]
 
 
 def all_tasks() -> list[str]:
@@ -57,9 +66,11 @@ def register_envs() -> None:
     for task, spec in TASKS.items():
         if env_id(task) not in gym.registry:
             gym.register(env_id(task), "sime.envs.robomimic:RobomimicEnv", max_episode_steps=spec.horizon, kwargs={"task": task})
-    for task in all_tasks()[len(TASKS):]:
+    for task in all_tasks()[len(TASKS) :]:
         if env_id(task) not in gym.registry:
-            gym.register(env_id(task), "sime.envs.metaworld:MetaWorldEnv", max_episode_steps=MAX_EPISODE_STEPS, kwargs={"task": task})
+            gym.register(
+                env_id(task), "sime.envs.metaworld:MetaWorldEnv", max_episode_steps=MAX_EPISODE_STEPS, kwargs={"task": task}
+            )
 
 
 def make_env(task: str, **kwargs) -> gym.Env:

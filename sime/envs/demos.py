@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
+from sime.config import DemoStrategies
 from sime.envs import make_env
 from sime.envs.experts import make_expert
 from sime.envs.robomimic import RobomimicEnv
@@ -55,11 +57,16 @@ def record_expert_episode(env: gym.Env, expert, seed: int, rng: np.random.Genera
     )
 
 
-DEMO_STRATEGIES = ("by_state", "in_turn")
+DEMO_STRATEGIES = typing.get_args(DemoStrategies)
 
 
 def collect_demos(
-    task: str, count: int, seed: int = 0, progress: bool = True, max_tries: int | None = None, nuisance: bool = False,
+    task: str,
+    count: int,
+    seed: int = 0,
+    progress: bool = True,
+    max_tries: int | None = None,
+    nuisance: bool = False,
     strategies: str = "by_state",
 ) -> list[Episode]:
     """``count`` successful expert demonstrations of ``task``, from initial states seeded by ``seed``.

@@ -15,11 +15,11 @@ after ``reset`` its ``strategy`` attribute names the strategy it plays.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
-from sime.envs.metaworld import MetaWorldEnv
 from sime.envs.robomimic import RobomimicEnv
 
 
@@ -159,8 +159,10 @@ class WaypointExpert:
             action[5] = np.clip(yaw_error / self.ROT_SCALE * 1.5, -1, 1)
         self.steps_in_phase += 1
         reached = np.linalg.norm(error) < phase.tolerance and abs(yaw_error) < 0.05
-        if (phase.hold is not None and self.steps_in_phase >= phase.hold) or (phase.hold is None and reached) or (
-            self.steps_in_phase >= phase.max_steps
+        if (
+            (phase.hold is not None and self.steps_in_phase >= phase.hold)
+            or (phase.hold is None and reached)
+            or (self.steps_in_phase >= phase.max_steps)
         ):
             self.phase += 1
             self.steps_in_phase = 0
@@ -370,5 +372,7 @@ def make_expert(task: str, strategy: str | None = None, nuisance: bool = False, 
         return MetaWorldWallExpert(task, strategy, nuisance, by_state)
     if task.endswith("-v3"):
         return MetaWorldExpert(task, strategy, nuisance, by_state)
-    raise ValueError(f"no scripted expert for {task!r}: robosuite experts exist for {sorted(experts)}; "
-                     "other RoboMimic tasks need real robomimic demonstration files")
+    raise ValueError(
+        f"no scripted expert for {task!r}: robosuite experts exist for {sorted(experts)}; "
+        "other RoboMimic tasks need real robomimic demonstration files"
+    )

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -29,9 +30,7 @@ TASKS: dict[str, RobomimicTask] = {
     "Lift": RobomimicTask("Lift", ("Panda",), 400, 10),
     "Can": RobomimicTask("PickPlaceCan", ("Panda",), 400, 14),
     "Square": RobomimicTask("NutAssemblySquare", ("Panda",), 400, 14),
-    "Transport": RobomimicTask(
-        "TwoArmTransport", ("Panda", "Panda"), 700, 41, (("env_configuration", "single-arm-opposed"),)
-    ),
+    "Transport": RobomimicTask("TwoArmTransport", ("Panda", "Panda"), 700, 41, (("env_configuration", "single-arm-opposed"),)),
     "ToolHang": RobomimicTask("ToolHang", ("Panda",), 700, 44),
 }
 
