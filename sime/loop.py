@@ -25,6 +25,7 @@ from sime.config import ARMS, ImproveConfig, differences
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
 from sime.episodes import Episode
 from sime.metrics import success_summary
+from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
 from sime.rollout import Exploration, collect, make_vector_env, state_seeds
 from sime.storage import EpisodeStore, read_hdf5
 
@@ -148,7 +149,7 @@ class ImproveRun:
             self._envs = None
 
     # --- the loop -------------------------------------------------------------------------
-    def run(self) -> dict[str, Any]:
+    def run(self) -> Results:
         cfg = self.config
         demos = self.demos()
         results: dict[str, Any] = {"config": cfg.to_dict(), "seeds": {}}
@@ -162,10 +163,10 @@ class ImproveRun:
         self._write(results)
         return results
 
-    def _run_seed(self, seed: int, demos: list[Episode]) -> dict[str, Any]:
+    def _run_seed(self, seed: int, demos: list[Episode]) -> SeedResult:
         cfg = self.config
         pi0 = self.policy(seed, 0, "init", demos, None)
-        rounds = [{"init": self._evaluate(pi0, seed, 0, "init")}]
+        rounds = [{"init": {"eval": self._evaluate(pi0, seed, 0, "init")}}]
         current = {arm: pi0 for arm in cfg.arms}
         selected: dict[str, list[Episode]] = {arm: [] for arm in cfg.arms}
         for r in range(cfg.rounds):
@@ -194,7 +195,7 @@ class ImproveRun:
             rounds.append(entry)
         return {"rounds": rounds}
 
-    def _evaluate(self, policy_path: Path, seed: int, round_: int, arm: str) -> dict[str, Any]:
+    def _evaluate(self, policy_path: Path, seed: int, round_: int, arm: str) -> Evaluation:
         """Held-out success; with ``in_sample_eval`` also success on round 0's collection states."""
         cfg = self.config
         folder = Path(f"seed{seed}/round{round_}/{arm}")
@@ -226,28 +227,32 @@ def _name(arm: str) -> str:
     return {"init": "π0", "baseline": "baseline", "sime": "SIME"}[arm]
 
 
-def summarize(results: dict[str, Any]) -> dict[str, Any]:
+def summarize(results: Results) -> dict[str, list[SummaryRow]]:
     """Mean ± std over training seeds of each policy's evaluation success, per round; for each
-    arm also its collection success and episodes selected, and in-sample success if measured."""
-    seeds = list(results["seeds"].values())
-    rounds = len(seeds[0]["rounds"])
-    table = []
-    for r in range(rounds):
-        arms = ["init"] if r == 0 else list(results["config"].get("arms", ARMS))
-        for arm in arms:
-            evals = [s["rounds"][r][arm]["eval"] if r else s["rounds"][0]["init"] for s in seeds]
-            rates = [e["success_rate"] for e in evals]
-            row = {"round": r, "arm": arm, "mean": float(np.mean(rates)), "std": float(np.std(rates)), "per_seed": rates}
-            if all("in_sample" in e for e in evals):
-                row["in_sample_mean"] = float(np.mean([e["in_sample"]["success_rate"] for e in evals]))
+    arm also the success of the collection that trained it, episodes selected, and in-sample
+    success if measured (numbering: :mod:`sime.results`)."""
+    seeds = list(results["seeds"])
+    table: list[SummaryRow] = []
+    for r in range(len(results["seeds"][seeds[0]]["rounds"])):
+        for arm in ["init"] if r == 0 else list(results["config"].get("arms", ARMS)):
+            entries = [policy_entry(results, seed, r, arm) for seed in seeds]
+            rates = [e["eval"]["success_rate"] for e in entries]
+            row: SummaryRow = {
+                "round": r,
+                "arm": arm,
+                "mean": float(np.mean(rates)),
+                "std": float(np.std(rates)),
+                "per_seed": rates,
+            }
+            if all("in_sample" in e["eval"] for e in entries):
+                row["in_sample_mean"] = float(np.mean([e["eval"]["in_sample"]["success_rate"] for e in entries]))
             if r:
-                entries = [s["rounds"][r][arm] for s in seeds]
                 row["collect_success"] = float(np.mean([e["collected"]["success_rate"] for e in entries]))
                 row["selected"] = [e["selected"] for e in entries]
             table.append(row)
     return {"table": table}
 
 
-def run_improve(config: ImproveConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
+def run_improve(config: ImproveConfig, out: str | Path, progress: bool = True) -> Results:
     """Run (or resume) the whole loop into ``out``; returns what it writes to ``results.json``."""
     return ImproveRun(config, out, progress=progress).run()

@@ -8,12 +8,13 @@ from typing import Any
 
 import numpy as np
 
+from sime.results import Results, policy_entry
 from sime.storage import count_episodes, read_hdf5
 
 COLORS = {"baseline": "tab:blue", "sime": "tab:orange"}
 
 
-def result_table(results: dict[str, Any]) -> str:
+def result_table(results: Results) -> str:
     """The paper's table: π0 / baseline π_r / SIME π'_r, mean ± std over seeds, relative increment;
     per arm also what it collected (success of the rollouts π_{r-1} made) and selected."""
     rows = results["summary"]["table"]
@@ -77,12 +78,13 @@ def _arms(results: dict[str, Any]) -> list[str]:
     return list(results["config"].get("arms", ("baseline", "sime")))
 
 
-def diversity(results: dict[str, Any]) -> dict[str, Any]:
+def diversity(results: Results) -> dict[str, Any]:
     """Per-state success histograms of the collected data, without and with exploration (round 0)."""
     out: dict[str, Any] = {}
     for arm in _arms(results):
-        counts = [c for s in results["seeds"].values() for c in s["rounds"][1][arm]["collected"]["per_state_successes"]]
-        attempts = next(iter(results["seeds"].values()))["rounds"][1][arm]["collected"]["attempts"]
+        collected = [policy_entry(results, seed, 1, arm)["collected"] for seed in results["seeds"]]
+        counts = [c for entry in collected for c in entry["per_state_successes"]]
+        attempts = collected[0]["attempts"]
         hist = np.bincount(counts, minlength=attempts + 1).tolist()
         out[arm] = {
             "histogram": hist,

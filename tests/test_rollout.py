@@ -123,7 +123,7 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
     )
     results = run_improve(cfg, tmp_path, progress=False)
     rounds = results["seeds"]["0"]["rounds"]
-    assert set(rounds[1]) == {"baseline", "sime"} and rounds[0]["init"]["episodes"] == 4
+    assert set(rounds[1]) == {"baseline", "sime"} and rounds[0]["init"]["eval"]["episodes"] == 4
     assert [row["arm"] for row in results["summary"]["table"]] == ["init", "baseline", "sime"]
     table = write_report(tmp_path)
     assert "SIME" in table
@@ -210,7 +210,7 @@ def test_paper_protocol_runs_the_loop_with_the_mlp_and_evaluates_in_sample(tmp_p
     }
     cfg = paper_config("reach-wall-v3", small)
     results = run_improve(cfg, tmp_path, progress=False)
-    init = results["seeds"]["0"]["rounds"][0]["init"]
+    init = results["seeds"]["0"]["rounds"][0]["init"]["eval"]
     assert init["episodes"] == 2 and init["in_sample"]["episodes"] == 2 * 1
     collected = read_hdf5(tmp_path / "seed0/round0/sime/collect.hdf5")
     in_sample = read_hdf5(tmp_path / "seed0/round0/init/eval_in_sample.hdf5")
@@ -234,7 +234,9 @@ def test_result_table_shows_collection_and_selection_and_warns_when_nothing_was_
 
     results = {
         "config": {"task": "t", "eval_states": 2, "eval_attempts": 5, "collect_states": 3, "collect_attempts": 5},
-        "seeds": {"0": {"rounds": [{"init": {"success_rate": 0.5}}, {"baseline": entry(0.4, 0), "sime": entry(0.6, 4)}]}},
+        "seeds": {
+            "0": {"rounds": [{"init": {"eval": {"success_rate": 0.5}}}, {"baseline": entry(0.4, 0), "sime": entry(0.6, 4)}]}
+        },
     }
     results["summary"] = summarize(results)
     table = result_table(results)
