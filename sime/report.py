@@ -124,13 +124,13 @@ def plot_run(run: str | Path) -> list[Path]:
             label=arm,
             clip_on=False,
         )
-    spread = "bars: std over seeds" if seeds > 1 else "one seed: no spread shown"
+    spread = f"{seeds} seeds; bars: std over seeds" if seeds > 1 else "one seed: no spread shown"
     ax.set(
         xlabel="round",
         ylabel="held-out success rate",
         ylim=(-0.02, 1.02),
         xticks=sorted({r["round"] for r in rows}),
-        title=f"{results['config']['task']} ({seeds} seed{'s' if seeds > 1 else ''}; {spread})",
+        title=f"{results['config']['task']} ({spread})",
     )
     ax.legend()
     written.append(_save(fig, run / "success_by_round.png"))
