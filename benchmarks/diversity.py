@@ -29,7 +29,6 @@ import json
 import sys
 import time
 import typing
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +37,7 @@ import torch
 from sime.config import DemoStrategies
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
 from sime.diffusion.train import snapshot_path
-from sime.envs import make_env
+from sime.envs import rollout_env_factory
 from sime.envs.demos import write_demos
 from sime.loop import EVAL_SEED, collection_seed
 from sime.metrics import outcome_matrix, outcome_stats
@@ -77,7 +76,7 @@ class Study:
                 "max_episode_steps": args.max_episode_steps,
             },
         )
-        self.env_fn = partial(make_env, args.task, terminate_on_success=True, max_episode_steps=self.config.max_episode_steps)
+        self.env_fn = rollout_env_factory(args.task, self.config.max_episode_steps)
         self.envs = None
 
     def demos(self):

@@ -13,7 +13,6 @@ import json
 import re
 import sys
 import typing
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -156,7 +155,7 @@ def _obs_keys(args: argparse.Namespace, task: str | None, available: list[str]) 
 def _rollouts(args: argparse.Namespace, exploration: Exploration, store_path: Path | None):
     from sime.diffusion import load_policy
     from sime.diffusion.train import checkpoint_metadata
-    from sime.envs import canonical_task, make_env
+    from sime.envs import canonical_task, rollout_env_factory
     from sime.rollout import collect
     from sime.storage import EpisodeStore
 
@@ -164,13 +163,10 @@ def _rollouts(args: argparse.Namespace, exploration: Exploration, store_path: Pa
     trained_on = checkpoint_metadata(args.policy).get("task")
     if trained_on and canonical_task(trained_on) != task:
         raise ValueError(f"{args.policy} was trained on {trained_on}, not {task}")
-    kwargs = {"terminate_on_success": True}
-    if args.max_episode_steps:
-        kwargs["max_episode_steps"] = args.max_episode_steps
     store = EpisodeStore(store_path) if store_path else None
     episodes = collect(
         load_policy(args.policy),
-        partial(make_env, task, **kwargs),
+        rollout_env_factory(task, args.max_episode_steps),
         args.states,
         args.attempts,
         exploration,

@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Callable, Sequence
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -64,12 +63,9 @@ class ImproveRun:
         saved.write_text(json.dumps(self.config.to_dict(), indent=2))
 
     def _default_env_fn(self) -> Callable:
-        from sime.envs import make_env
+        from sime.envs import rollout_env_factory
 
-        kwargs = {"terminate_on_success": True}
-        if self.config.max_episode_steps is not None:
-            kwargs["max_episode_steps"] = self.config.max_episode_steps
-        return partial(make_env, self.config.task, **kwargs)
+        return rollout_env_factory(self.config.task, self.config.max_episode_steps)
 
     def _check_disjoint_states(self) -> None:
         evaluation = set(state_seeds(EVAL_SEED, self.config.eval_states))

@@ -12,6 +12,8 @@ Importing this module registers gymnasium ids (the simulators themselves load on
 from __future__ import annotations
 
 import difflib
+from collections.abc import Callable
+from functools import partial
 
 import gymnasium as gym
 
@@ -71,6 +73,15 @@ def register_envs() -> None:
             gym.register(
                 env_id(task), "sime.envs.metaworld:MetaWorldEnv", max_episode_steps=MAX_EPISODE_STEPS, kwargs={"task": task}
             )
+
+
+def rollout_env_factory(task: str, max_episode_steps: int | None = None) -> Callable[[], gym.Env]:
+    """The env factory of collection and evaluation: success ends an episode; the task's own
+    episode limit unless ``max_episode_steps`` is given."""
+    kwargs: dict = {"terminate_on_success": True}
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = max_episode_steps
+    return partial(make_env, canonical_task(task), **kwargs)
 
 
 def make_env(task: str, **kwargs) -> gym.Env:
