@@ -123,7 +123,7 @@ class ExplorationSampler(nn.Module):
                 raise self._timestep_error(timestep)
             # DDIM loops pass one Python int a call: γ for the whole batch without tensor ops, a third of the cost.
             gamma = self.schedule.at(timestep / self.num_train_timesteps)  # λ = k / K
-            return cond + gamma * scale * noise  # z = ψ(o) + γ(k)·n (paper, Eq. for z_t^k)
+            return cond + gamma * scale * noise  # z = ψ(o) + γ(k)·n (paper, Eq. 6)
         t = torch.as_tensor(timestep, device=cond.device).to(cond.dtype).reshape(-1)
         if t.numel() not in (1, cond.shape[0]):
             raise ValueError(f"timestep has {t.numel()} entries for a batch of {cond.shape[0]}")
@@ -133,7 +133,7 @@ class ExplorationSampler(nn.Module):
         # λ = k / K (paper, Preliminary: k counts down from K).
         lam = t / self.num_train_timesteps
         gamma = self.schedule(lam).to(cond.device, cond.dtype).reshape(-1, *([1] * (cond.ndim - 1)))
-        # z = ψ(o) + γ(k)·n with n ~ N(0, σ²I) drawn per call and per sample (paper, Eqs. for n and z_t^k).
+        # z = ψ(o) + γ(k)·n with n ~ N(0, σ²I) drawn per call and per sample (paper, Eqs. 5–6).
         return cond + gamma * scale * noise
 
     def _timestep_error(self, timestep: float) -> ValueError:

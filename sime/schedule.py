@@ -2,7 +2,7 @@
 
 λ = k / K is the normalized noise level of a denoising step: λ = 1 is pure noise (the
 first denoising step), λ = 0 the clean end. γ(λ) scales the noise added to the
-conditioning vector at that step (paper, Method, "Modal-level Exploration", Eq. for γ(k)).
+conditioning vector at that step (paper, Method, "Modal-level Exploration", Eq. 8).
 """
 
 from __future__ import annotations
@@ -63,9 +63,9 @@ class AnnealingSchedule:
         if self.direction == "reversed":
             lam = 1.0 - lam
         k1, k2 = self.kappa1, self.kappa2
-        # Eq. γ(k), middle branch (κ2 − k)/(κ2 − κ1); guarded so that κ1 = κ2 is a step.
+        # paper, Eq. 8, middle branch (κ2 − k)/(κ2 − κ1); guarded so that κ1 = κ2 is a step.
         middle = (k2 - lam) / (k2 - k1) if k2 > k1 else torch.zeros_like(lam)
-        gamma = torch.where(lam <= k1, 1.0, torch.where(lam >= k2, 0.0, middle))  # Eq. γ(k), outer branches
+        gamma = torch.where(lam <= k1, 1.0, torch.where(lam >= k2, 0.0, middle))  # paper, Eq. 8, outer branches
         return gamma.to(out_dtype)
 
     def at(self, lam: float) -> float:
@@ -73,10 +73,10 @@ class AnnealingSchedule:
         if self.direction == "reversed":
             lam = 1.0 - lam
         if lam <= self.kappa1:
-            return 1.0  # Eq. γ(k), outer branches
+            return 1.0  # paper, Eq. 8, outer branches
         if lam >= self.kappa2:
             return 0.0
-        return (self.kappa2 - lam) / (self.kappa2 - self.kappa1)  # Eq. γ(k), middle branch
+        return (self.kappa2 - lam) / (self.kappa2 - self.kappa1)  # paper, Eq. 8, middle branch
 
     def __repr__(self) -> str:
         return f"AnnealingSchedule(kappa1={self.kappa1}, kappa2={self.kappa2}, direction={self.direction!r})"

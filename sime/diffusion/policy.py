@@ -195,10 +195,10 @@ class DiffusionPolicy(nn.Module):
         """The full denoised chunk (B, horizon, action_dim) in normalized units."""
         cond = self.encode(obs.to(self.obs_normalizer.scale.dtype))
         shape = (obs.shape[0], self.config.horizon, self.config.action_dim)
-        x = randn(shape, generator, cond.dtype, cond.device)  # a^K ~ N(0, I)
+        x = randn(shape, generator, cond.dtype, cond.device)  # a^K ~ N(0, I) (paper, Eq. 1)
         for index, k in enumerate(self.scheduler.timesteps.tolist()):
-            eps = self.model(x, k, global_cond=cond)  # ε_θ(a^k, z, k) (paper, Eq. for ε_t^k)
-            x = self.scheduler.step(index, eps, x, eta=eta, generator=generator)
+            eps = self.model(x, k, global_cond=cond)  # ε_θ(a^k, z, k) (paper, Eq. 7)
+            x = self.scheduler.step(index, eps, x, eta=eta, generator=generator)  # a^{k-1} (paper, Eq. 2, as DDIM)
         return x
 
     def predict_action(
@@ -228,7 +228,7 @@ class DiffusionPolicy(nn.Module):
         action_mask: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
-        """ε-MSE on normalized data, weighted per window (paper, Eq. 3 and the intra-demo weighted Eq.)."""
+        """ε-MSE on normalized data, weighted per window (paper, Eq. 3; with weights, the intra-demo weighted loss of Method)."""
         cond = self.encode(obs)
         x0 = self.action_normalizer.normalize(actions)
         noise = torch.randn(x0.shape, generator=generator, dtype=x0.dtype)

@@ -60,7 +60,7 @@ class DDIMSampler:
         self._train_sqrt_one_minus_ab = (1 - self.alphas_cumprod).sqrt().float()
 
     def add_noise(self, sample: torch.Tensor, noise: torch.Tensor, timesteps: torch.Tensor) -> torch.Tensor:
-        """x_k = √ᾱ_k x_0 + √(1 − ᾱ_k) ε (the forward process behind the paper's Eq. for L(θ))."""
+        """x_k = √ᾱ_k x_0 + √(1 − ᾱ_k) ε (the forward process behind the paper's Eq. 3)."""
         shape = (-1,) + (1,) * (sample.ndim - 1)
         a = self._train_sqrt_ab.to(sample.device)[timesteps].reshape(shape)
         b = self._train_sqrt_one_minus_ab.to(sample.device)[timesteps].reshape(shape)
