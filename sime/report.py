@@ -105,7 +105,38 @@ def plot_run(run: str | Path) -> list[Path]:
 
     run = Path(run)
     results = json.loads((run / "results.json").read_text())
-    written = []
+    written = [_save(success_by_round_figure(results), run / "success_by_round.png")]
+    div = diversity(results)
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    attempts = next(iter(div.values()))["attempts"]
+    width = 0.8 / len(div)
+    for k, arm in enumerate(div):
+        hist = np.array(div[arm]["histogram"], float)
+        ax.bar(
+            np.arange(attempts + 1) + (k - (len(div) - 1) / 2) * width,
+            hist / hist.sum(),
+            width,
+            color=COLORS[arm],
+            label=f"{arm} (all-or-nothing {div[arm]['all_or_nothing']:.2f})",
+        )
+    ax.set(
+        xlabel=f"successes out of {attempts} attempts per initial state",
+        ylabel="share of states",
+        title="diversity of collected data (round 0)",
+    )
+    ax.legend(fontsize=8)
+    written.append(_save(fig, run / "diversity.png"))
+    overlay = trajectory_figure(run, results)
+    if overlay is not None:
+        written.append(_save(overlay, run / "trajectories.png"))
+    return written
+
+
+def success_by_round_figure(results: Results):
+    """Held-out success of each arm's policy per round; arms dodged apart so equal values both
+    show; std bars only when there are several seeds."""
+    import matplotlib.pyplot as plt
+
     rows = results["summary"]["table"]
     fig, ax = plt.subplots(figsize=(5, 3.5))
     init = next(r for r in rows if r["arm"] == "init")
@@ -133,35 +164,10 @@ def plot_run(run: str | Path) -> list[Path]:
         title=f"{results['config']['task']} ({spread})",
     )
     ax.legend()
-    written.append(_save(fig, run / "success_by_round.png"))
-
-    div = diversity(results)
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    attempts = next(iter(div.values()))["attempts"]
-    width = 0.8 / len(div)
-    for k, arm in enumerate(div):
-        hist = np.array(div[arm]["histogram"], float)
-        ax.bar(
-            np.arange(attempts + 1) + (k - (len(div) - 1) / 2) * width,
-            hist / hist.sum(),
-            width,
-            color=COLORS[arm],
-            label=f"{arm} (all-or-nothing {div[arm]['all_or_nothing']:.2f})",
-        )
-    ax.set(
-        xlabel=f"successes out of {attempts} attempts per initial state",
-        ylabel="share of states",
-        title="diversity of collected data (round 0)",
-    )
-    ax.legend(fontsize=8)
-    written.append(_save(fig, run / "diversity.png"))
-    overlay = trajectory_overlay(run, results)
-    if overlay is not None:
-        written.append(overlay)
-    return written
+    return fig
 
 
-def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
+def trajectory_figure(run: Path, results: Results):
     """End-effector xy paths of every attempt from one initial state, without and with exploration."""
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
@@ -173,6 +179,7 @@ def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
     for ax, arm in zip(axes[0], arms):
         path = run / f"seed{seed}" / "round0" / arm / "collect.hdf5"
         if not path.exists():
+            plt.close(fig)
             return None
         episodes = [ep for ep in read_hdf5(path) if ep.initial_state_id == 0]
         for ep in episodes:
@@ -192,7 +199,7 @@ def trajectory_overlay(run: Path, results: dict[str, Any]) -> Path | None:
         Line2D([], [], color="k", marker="o", ms=3, ls="", label="start"),
     ]
     axes[0, -1].legend(handles=handles, fontsize=8)
-    return _save(fig, run / "trajectories.png")
+    return fig
 
 
 def _eef_xy(ep) -> np.ndarray:

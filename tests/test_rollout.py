@@ -244,3 +244,9 @@ def test_result_table_shows_collection_and_selection_and_warns_when_nothing_was_
     sime_line = next(line for line in table.splitlines() if "SIME" in line)
     assert sime_line.split()[-2:] == ["0.200", "4"] and "+20%" in sime_line
     assert "warning: baseline in round 1 selected no episode" in table and "SIME in round 1 selected" not in table
+
+
+def test_progress_bars_name_the_stage_and_stay(policy, capfd):
+    collect(policy, ENV, 1, 1, seed=2, num_envs=1, progress=True, desc="seed 0 round 1 SIME: eval")
+    err = capfd.readouterr().err
+    assert "seed 0 round 1 SIME: eval" in err and "100%" in err.split("\r")[-1]  # the finished bar is left standing
