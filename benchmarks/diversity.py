@@ -5,7 +5,7 @@ For one task: strategy demonstrations (``sime demos``; ``--demo-strategies by_st
 default, picks each demo's strategy from its initial state as a person would, ``in_turn``
 rotates them whatever the state), π0 trained under the ``paper``
 protocol (1 observation step, 20-action chunks executed open-loop, lr 3e-4 with 2,000
-warm-up steps), then STATES initial states × TRIALS trials each under every exploration
+warm-up steps, 60,000 steps unless ``--iterations``), then STATES initial states × TRIALS trials each under every exploration
 setting. Per setting it records the histogram of successes per state, the all-or-nothing
 share (0 or TRIALS successes), the never-solved share, the mean success, and the intra-class
 correlation of outcomes within a state (ICC(1) of the one-way ANOVA: 1 = the state decides
@@ -17,8 +17,13 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
 <run> is ``<task>_<demo strategies>_<denoiser>_<steps>``; plots go beside them. Work files
 (demos, checkpoints, episode stores) live in ``runs/diversity/<run>/``; rerunning resumes.
 
-    OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp
-    OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --states 50 --settings none,ddim,modal_raw0.03_annealed
+    # what results/diversity holds (one training seed; 60k steps, the protocol's default):
+    OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp --states 50 \
+        --max-episode-steps 300 --curve 20000,40000,60000 --curve-states 50 \
+        --settings none,modal_raw0.01_annealed,modal_norm0.1_annealed
+    OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --denoiser mlp --states 30 --max-episode-steps 200 \
+        --curve 20000,40000,60000 --settings none,modal_raw0.01_annealed,modal_norm0.1_annealed,ddim,action
+    # the 20k rows: the same with --iterations 20000 (curve 10000,20000)
     python benchmarks/diversity.py --report     # rebuild the plots and table.txt from summary.json
 """
 
@@ -57,6 +62,9 @@ def exploration_settings() -> dict[str, Exploration]:
     for sigma in (0.01, 0.03, 0.1):
         for schedule in ("annealed", "reversed"):
             settings[f"modal_raw{sigma}_{schedule}"] = Exploration("modal", sigma, schedule, noise_units="raw")
+    # σ on the normalized conditioning: the same share of every dimension's range, where raw σ
+    # gives near-constant dimensions (gripper width, table height) almost their whole range
+    settings["modal_norm0.1_annealed"] = Exploration("modal", 0.1, "annealed", noise_units="normalized")
     return settings
 
 
@@ -276,7 +284,7 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=10)
     parser.add_argument("--demo-strategies", default="by_state", choices=typing.get_args(DemoStrategies))
     parser.add_argument("--denoiser", default="unet", choices=["unet", "mlp"])
-    parser.add_argument("--iterations", type=int, default=20_000, help="training steps of π0")
+    parser.add_argument("--iterations", type=int, default=None, help="training steps of π0 (default: the protocol's)")
     parser.add_argument("--states", type=int, default=100)
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--settings", type=lambda s: s.split(","), default=settings, help=f"comma-separated, of {settings}")
@@ -296,6 +304,8 @@ def main() -> None:
         parser.error(f"unknown settings {sorted(unknown)}; choose from {settings}")
     if args.max_episode_steps is None:
         args.max_episode_steps = paper_config(args.task).max_episode_steps
+    if args.iterations is None:
+        args.iterations = paper_config(args.task).train.iterations
     Study(args).run()
 
 

@@ -22,6 +22,7 @@ RELEASED_CODE: dict[str, str] = {
     "diffusion": "100 training steps, squared-cosine betas, ε-prediction, DDIM 20 steps, η = 0, clip_sample",
     "training": "100 iterations × 1,000 epochs = 100,000 steps, batch 64, AdamW lr 3e-4, β (0.95, 0.999), 2,000 warm-up steps, no EMA",
     "modal noise": "σ = 0.01 added to raw low-dim observations, schedule 1 − k/K (κ1 = 0, κ2 = 1)",
+    "normalization": "low-dim observations reach the encoder unnormalized",
     "episodes": "limit 400 steps (single-arm tasks); success ends the episode",
     "data": "100 initial states × 5 attempts for collection and for evaluation; 4 seeds",
     "selection": "successes of states with success rate < 0.5",
@@ -30,10 +31,15 @@ RELEASED_CODE: dict[str, str] = {
 }
 
 DIFFERENCES: dict[str, str] = {
-    "training": "20,000 steps by default, what a 2-core CPU affords; success was still rising there "
-    "(benchmarks/results/diversity/*.json, training_curve), so raise train.iterations where "
-    "compute allows. EMA weights are kept because they evaluate more stably; AdamW β (0.95, "
-    "0.999) and 2,000 warm-up steps as released",
+    "training": "60,000 steps instead of 100,000: on Lift success stops rising by 40,000 (30 x 2 held-out "
+    "trials: 0.78 at 20k, 0.85 at 40k, 0.82 at 60k), on pick-place-wall it still rises at 60,000 "
+    "(0.43, 0.56, 0.67; benchmarks/results/diversity/*_60k.json, training_curve), so raise "
+    "train.iterations where compute allows. EMA weights are kept because they evaluate more stably; "
+    "AdamW β (0.95, 0.999) and 2,000 warm-up steps as released",
+    "normalization": "observations are min-max normalized before the encoder (the released low-dim features "
+    "are not), so σ = 0.01 in raw units reaches near-constant dimensions at almost their whole "
+    "normalized range (Lift: gripper width and cube height, σ ≈ 0.95-0.98 of [-1, 1]); "
+    "`noise_units: normalized` puts one σ on every dimension instead",
     "denoiser": "the U-Net is 32-64-128 (1.4 M parameters) instead of 256-512-1024 (66 M), so that it "
     "trains on a CPU; `policy.down_dims` restores the paper's size",
     "evaluation": "on held-out initial states (`eval`), and also in-sample on round 0's collection "
@@ -60,7 +66,7 @@ def paper_config(task: str, overrides: dict[str, Any] | None = None):
         "threshold": 0.5,
         "exploration": {"kind": "modal", "noise_scale": 0.01, "noise_units": "raw", "schedule": "annealed"},
         "baseline": {"kind": "none"},
-        "train": {"iterations": 20_000, "batch_size": 64, "lr": 3e-4, "warmup": 2000, "betas": [0.95, 0.999]},
+        "train": {"iterations": 60_000, "batch_size": 64, "lr": 3e-4, "warmup": 2000, "betas": [0.95, 0.999]},
         "policy": {"n_obs_steps": 1, "horizon": 20, "n_action_steps": 20},
         "max_episode_steps": PAPER_HORIZONS[task] if robomimic else METAWORLD_HORIZON,
         "in_sample_eval": True,
