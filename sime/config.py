@@ -75,6 +75,9 @@ class ImproveConfig:
         num_envs: simulator worker processes.
         arms: arms to run; ["sime"] for an ablation that shares its baseline with another run.
         in_sample_eval: also evaluate on round 0's collection states, as the released code does.
+        early_stop: end a collection state's attempts once inter-demo selection can no longer keep
+            it (success rate sure to be ≥ θ); such states then have fewer collected episodes, so
+            collection success is reported over the attempts played. Only with inter_demo selection.
     """
 
     task: str = "reach-v3"
@@ -101,6 +104,7 @@ class ImproveConfig:
     num_envs: int = 8
     arms: tuple[Arm, ...] = ARMS
     in_sample_eval: bool = False
+    early_stop: bool = False
 
     def __post_init__(self) -> None:
         # Python callers may pass JSON values (dicts, lists) too: one conversion for both paths.
@@ -117,6 +121,10 @@ class ImproveConfig:
             raise ValueError(f"beta must be positive, got {self.beta!r}")
         if not 0 <= self.threshold <= 1:
             raise ValueError(f"threshold must be in [0, 1], got {self.threshold!r}")
+        if self.early_stop and self.selection != "inter_demo":
+            raise ValueError(
+                f"early_stop needs selection 'inter_demo' (it cannot change what SR < θ keeps), got {self.selection!r}"
+            )
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be positive, got {self.max_episode_steps!r}")
         self.policy = check_overrides(DiffusionPolicyConfig, self.policy, "policy", exclude=DATA_FIELDS)

@@ -26,6 +26,7 @@ from sime.episodes import Episode
 from sime.metrics import success_summary
 from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
 from sime.rollout import Exploration, collect, make_vector_env, state_seeds
+from sime.selection import cannot_be_selected
 from sime.storage import EpisodeStore, read_hdf5
 
 EVAL_SEED = 1_000_003  # evaluation states; collection rounds use collection_seed(r)
@@ -112,7 +113,15 @@ class ImproveRun:
         return path
 
     def rollouts(
-        self, policy_path: Path, name: Path, states: int, attempts: int, exploration: Exploration, seed: int, meta
+        self,
+        policy_path: Path,
+        name: Path,
+        states: int,
+        attempts: int,
+        exploration: Exploration,
+        seed: int,
+        meta,
+        stop_state: Callable[[int, int], bool] | None = None,
     ) -> list[Episode]:
         store = EpisodeStore(self.out / name)
         policy = load_policy(policy_path)
@@ -129,6 +138,7 @@ class ImproveRun:
             progress=self.progress,
             envs=self._workers(),
             desc=f"{name.parent}: {name.stem}".replace("/", " "),
+            stop_state=stop_state,
         )
         store.consolidate()
         return episodes
@@ -178,6 +188,7 @@ class ImproveRun:
                     exploration,
                     collection_seed(r),
                     meta,
+                    cannot_be_selected(cfg.threshold, cfg.collect_attempts) if cfg.early_stop else None,
                 )
                 kept = cfg.selector(collected, demos)(collected)
                 selected[arm] += kept

@@ -128,6 +128,7 @@ def collect(
     envs: gym.vector.VectorEnv | None = None,
     timing: dict[str, float] | None = None,
     desc: str = "rollouts",
+    stop_state: Callable[[int, int], bool] | None = None,
 ) -> list[Episode]:
     """Roll ``policy`` out ``attempts`` times from each of ``num_states`` initial states.
 
@@ -138,16 +139,18 @@ def collect(
     ``envs`` reuses workers from :func:`make_vector_env` (with at least ``attempts``
     attempts) across calls, which saves their start-up (seconds per robosuite worker).
     ``timing``, if given, receives the seconds spent in the policy and in the envs; ``desc``
-    labels the progress bar.
+    labels the progress bar. ``stop_state(successes, attempts_played)`` returning True ends a
+    state's attempts early (selection-aware early stopping,
+    :func:`~sime.selection.cannot_be_selected`); such a state then has fewer episodes.
     """
     if num_states < 1 or attempts < 1 or num_envs < 1:
         raise ValueError(f"num_states, attempts and num_envs must be positive, got {num_states}, {attempts}, {num_envs}")
     seeds = state_seeds(seed, num_states)
     done = store.keys() if store is not None else set()
-    jobs = [s for s in range(num_states) if not all((s, a) in done for a in range(attempts))]
     provenance = dict(metadata or {}, exploration=exploration.describe(), collection_seed=seed)
     # What earlier runs stored; read now, before this run's episodes join the store.
     previous = [ep for ep in store.episodes() if ep.initial_state_id < num_states] if store is not None and done else []
+    jobs = [s for s in range(num_states) if not _state_done(s, attempts, done, previous, stop_state)]
     finished: list[Episode] = []
     if jobs:
         owned = envs is None
@@ -162,7 +165,7 @@ def collect(
             check_observation_space(policy.config, envs.single_observation_space)
             with exploring(policy, exploration, generator) as sampling:
                 agent = PolicyAgent(policy, envs.num_envs, generator=generator, **sampling)
-                runner = _BatchRunner(envs, agent, seed, seeds, attempts, provenance, store, done)
+                runner = _BatchRunner(envs, agent, seed, seeds, attempts, provenance, store, done, stop_state)
                 finished = runner.run(jobs, progress, desc)
                 if timing is not None:
                     timing.update(policy_s=runner.policy_seconds, env_s=runner.env_seconds)
@@ -177,12 +180,13 @@ def collect(
 class _BatchRunner:
     """Steps N workers together; worker i plays the jobs (initial states) s with s mod N = i, in order."""
 
-    def __init__(self, envs, agent: PolicyAgent, seed: int, seeds, attempts, provenance, store, done):
+    def __init__(self, envs, agent: PolicyAgent, seed: int, seeds, attempts, provenance, store, done, stop_state=None):
         self.envs, self.agent, self.seed, self.seeds, self.attempts = envs, agent, seed, seeds, attempts
-        self.provenance, self.store, self.done = provenance, store, done
+        self.provenance, self.store, self.done, self.stop_state = provenance, store, done, stop_state
         n = envs.num_envs
         self.job = [-1] * n  # initial state each worker plays (−1: idle)
         self.attempt = [0] * n
+        self.wins = [0] * n  # successes so far of the state each worker plays
         self.trace: list[list] = [[] for _ in range(n)]
         self.policy_seconds = self.env_seconds = 0.0
 
@@ -235,7 +239,9 @@ class _BatchRunner:
             self.store.append(episode)
             self.done.add(episode.key)
         self.attempt[i] += 1
-        if self.attempt[i] == self.attempts:
+        self.wins[i] += episode.success
+        stop = self.stop_state is not None and self.stop_state(self.wins[i], self.attempt[i])
+        if self.attempt[i] == self.attempts or stop:
             self.job[i] = -1  # this state is done; _reset hands out the next one
         return episode
 
@@ -243,7 +249,7 @@ class _BatchRunner:
         seeds: list[int | None] = [None] * self.envs.num_envs
         for i in np.flatnonzero(mask):
             if self.job[i] < 0 and queue[i]:
-                self.job[i], self.attempt[i] = queue[i].pop(0), 0
+                self.job[i], self.attempt[i], self.wins[i] = queue[i].pop(0), 0, 0
                 seeds[i] = self.seeds[self.job[i]]  # attempt 0: a new initial state
             if self.job[i] >= 0:
                 self.agent.generator.seed(int(i), episode_seed(self.seed, self.job[i], self.attempt[i]))
@@ -259,6 +265,23 @@ class _BatchRunner:
         if isinstance(obs, dict):
             return {k: np.where(mask.reshape(-1, *[1] * (obs[k].ndim - 1)), fresh[k], obs[k]) for k in obs}
         return np.where(mask.reshape(-1, *[1] * (obs.ndim - 1)), fresh, obs)
+
+
+def _state_done(state: int, attempts: int, done: set, previous: list[Episode], stop_state) -> bool:
+    """Whether a state needs no more attempts: all are stored, or a stored prefix met ``stop_state``."""
+    if all((state, a) in done for a in range(attempts)):
+        return True
+    if stop_state is None:
+        return False
+    outcomes = {ep.attempt: ep.success for ep in previous if ep.initial_state_id == state}
+    wins = 0
+    for played in range(1, attempts + 1):
+        if played - 1 not in outcomes:
+            return False
+        wins += outcomes[played - 1]
+        if stop_state(wins, played):
+            return True
+    return False
 
 
 def _slot(obs: Any, i: int) -> dict[str, np.ndarray]:

@@ -88,6 +88,21 @@ def compose(*selectors: Selector) -> Selector:
     return select
 
 
+def cannot_be_selected(threshold: float, attempts: int) -> Callable[[int, int], bool]:
+    """``stop(successes, played)``: True once a state's success rate over all ``attempts`` is
+    sure to be ≥ θ whatever the remaining attempts do, so :func:`inter_demo` can never keep it
+    (selection-aware early stopping: with 5 attempts and θ = 0.5, 3 successes end a state)."""
+    if not 0.0 <= threshold <= 1.0:
+        raise ValueError(f"threshold must be in [0, 1], got {threshold!r}")
+    if attempts < 1:
+        raise ValueError(f"attempts must be positive, got {attempts!r}")
+
+    def stop(successes: int, played: int) -> bool:
+        return successes / attempts >= threshold  # the lowest final rate, every remaining attempt failing
+
+    return stop
+
+
 def by_name(name: SelectionName, threshold: float = 0.5, reference: Sequence[Episode] = ()) -> Selector:
     """The selections a run names: ``inter_demo`` (SR < θ), ``successes``, or ``random``: as many
     successes, drawn at random, as SR < θ keeps of ``reference`` (the paper's Table III control)."""

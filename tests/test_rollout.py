@@ -90,6 +90,32 @@ def test_killed_and_resumed_collection_equals_an_uninterrupted_one(policy, tmp_p
     assert len({e.actions.tobytes() for e in whole}) == len(whole)  # the noise differs between attempts
 
 
+def test_early_stopped_states_resume_without_replaying(policy, tmp_path):
+    run = partial(
+        collect,
+        policy,
+        ENV,
+        3,
+        3,
+        Exploration("ddim"),
+        4,
+        num_envs=2,
+        progress=False,
+        stop_state=lambda wins, played: played == 2,
+    )
+    whole = run(EpisodeStore(tmp_path / "eps.hdf5"))
+    assert [e.key for e in whole] == [(s, a) for s in range(3) for a in range(2)]
+    store, timing = EpisodeStore(tmp_path / "eps.hdf5"), {}
+    again = run(store, timing=timing)
+    assert [e.actions.tobytes() for e in again] == [e.actions.tobytes() for e in whole] and len(store) == 6
+    assert timing == {}  # nothing was rolled out again
+
+
+def test_early_stop_needs_inter_demo_selection():
+    with pytest.raises(ValueError, match="early_stop needs selection 'inter_demo'"):
+        ImproveConfig(early_stop=True, selection="random")
+
+
 def test_vector_and_single_env_rollouts_see_the_same_initial_states(policy):
     single = collect(policy, ENV, 2, 1, seed=9, num_envs=1, asynchronous=False, progress=False)
     batched = collect(policy, ENV, 2, 1, seed=9, num_envs=2, progress=False)

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import episodes
 
@@ -57,3 +57,21 @@ def test_inter_demo_on_a_known_collection():
         inter_demo(1.5)
     with pytest.raises(ValueError, match="n must be"):
         random_subset(-1)
+
+
+@settings(max_examples=300, deadline=None)
+@given(threshold=st.floats(0, 1), outcomes=st.lists(st.booleans(), min_size=1, max_size=8))
+def test_early_stopping_never_drops_a_state_that_inter_demo_would_keep(threshold, outcomes):
+    from sime.selection import cannot_be_selected
+
+    stop = cannot_be_selected(threshold, len(outcomes))
+    wins = np.cumsum(outcomes)
+    stopped = any(stop(int(wins[n - 1]), n) for n in range(1, len(outcomes) + 1))
+    eps = [
+        Episode({"o": np.zeros((1, 1))}, np.zeros((1, 1)), success=s, initial_state_id=0, attempt=a)
+        for a, s in enumerate(outcomes)
+    ]
+    if stopped:
+        assert inter_demo(threshold)(eps) == []
+    if inter_demo(threshold)(eps):
+        assert not stopped
