@@ -108,6 +108,7 @@ def cmd_train(args: argparse.Namespace) -> None:
 
     from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, TrainConfig, WindowDataset, train
     from sime.diffusion.train import checkpoint_metadata
+    from sime.envs.demos import task_from_env_args
     from sime.storage import read_env_args, read_hdf5
 
     if args.out.exists():
@@ -119,10 +120,12 @@ def cmd_train(args: argparse.Namespace) -> None:
             )
             return
     episodes = read_hdf5(args.data, filter_key=args.filter_key)
-    task = _file_task(read_env_args(args.data))
+    task = task_from_env_args(read_env_args(args.data))
     overrides = json.loads(args.policy)
-    overrides["obs_keys"] = _obs_keys(args, task, episodes[0].obs_keys) or overrides.get("obs_keys")
-    config = DiffusionPolicyConfig.for_episodes(episodes, **{k: v for k, v in overrides.items() if v is not None})
+    keys = _obs_keys(args, task, episodes[0].obs_keys)
+    if keys:
+        overrides["obs_keys"] = keys
+    config = DiffusionPolicyConfig.for_episodes(episodes, **overrides)
     data = WindowDataset(episodes, config.n_obs_steps, config.horizon, config.obs_keys)
     torch.manual_seed(args.seed)
     train(
@@ -132,12 +135,6 @@ def cmd_train(args: argparse.Namespace) -> None:
         f"trained on {len(episodes)} episodes ({len(data)} windows) of {task or 'an unnamed task'} for "
         f"{args.iterations} iterations, reading {list(config.obs_keys)}: {args.out}"
     )
-
-
-def _file_task(env_args: dict[str, Any]) -> str | None:
-    from sime.envs.demos import task_from_env_args
-
-    return task_from_env_args(env_args)
 
 
 def _obs_keys(args: argparse.Namespace, task: str | None, available: list[str]) -> list[str] | None:

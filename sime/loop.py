@@ -108,7 +108,7 @@ class ImproveRun:
             path,
             progress=self.progress,
             metadata={"task": self.config.task},
-            desc=f"seed {seed} round {round_} {_name(arm)}: train",
+            desc=_label(path.relative_to(self.out).parent, "train"),
         )
         return path
 
@@ -137,7 +137,7 @@ class ImproveRun:
             metadata=dict(meta, policy=str(policy_path.relative_to(self.out))),
             progress=self.progress,
             envs=self._workers(),
-            desc=f"{name.parent}: {name.stem}".replace("/", " "),
+            desc=_label(name.parent, name.stem),
             stop_state=stop_state,
         )
         store.consolidate()
@@ -230,8 +230,9 @@ class ImproveRun:
         tmp.replace(self.out / "results.json")
 
 
-def _name(arm: str) -> str:
-    return {"init": "π0", "baseline": "baseline", "sime": "SIME"}[arm]
+def _label(folder: Path, stage: str) -> str:
+    """A progress bar's label: ``seed0/round1/sime`` and ``eval`` → ``seed0 round1 sime: eval``."""
+    return f"{' '.join(folder.parts)}: {stage}"
 
 
 def summarize(results: Results) -> dict[str, list[SummaryRow]]:

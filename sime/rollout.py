@@ -187,6 +187,7 @@ class _BatchRunner:
         self.job = [-1] * n  # initial state each worker plays (−1: idle)
         self.attempt = [0] * n
         self.wins = [0] * n  # successes so far of the state each worker plays
+        self.skipped = 0  # attempts that early stopping left out
         self.trace: list[list] = [[] for _ in range(n)]
         self.policy_seconds = self.env_seconds = 0.0
 
@@ -211,6 +212,7 @@ class _BatchRunner:
                 if ended[i]:
                     episode = self._finish(i)
                     finished.append(episode)
+                    bar.total = len(jobs) * self.attempts - self.skipped
                     bar.update(1)
                     wins = sum(ep.success for ep in finished)
                     bar.set_postfix(
@@ -243,6 +245,7 @@ class _BatchRunner:
         stop = self.stop_state is not None and self.stop_state(self.wins[i], self.attempt[i])
         if self.attempt[i] == self.attempts or stop:
             self.job[i] = -1  # this state is done; _reset hands out the next one
+            self.skipped += self.attempts - self.attempt[i]
         return episode
 
     def _reset(self, mask: np.ndarray, queue: list[list[int]]):

@@ -2,7 +2,8 @@
 
 Module and parameter names follow ``diffusion_policy.model.diffusion.conditional_unet1d``
 (``diffusion_step_encoder``, ``down_modules``, ``mid_modules``, ``up_modules``,
-``final_conv``; ``blocks``, ``cond_encoder``, ``residual_conv`` in each residual block), so a
+``final_conv``; ``blocks``, ``cond_encoder``, ``residual_conv`` in each residual block; ``conv`` in
+each down- and upsampling step), so a
 U-Net state dict from a diffusion_policy checkpoint loads here. Faster inference kernels
 live in :mod:`sime.diffusion.cpu_kernels`.
 """
@@ -62,22 +63,24 @@ class Conv1dBlock(nn.Module):
         return self.block(x)
 
 
-class Downsample1d(nn.Module):
-    def __init__(self, dim: int):
+class Resample1d(nn.Module):
+    """A strided or transposed convolution kept under the name ``conv``, as in Chi et al.'s
+    ``Downsample1d`` and ``Upsample1d`` (so their state-dict keys match)."""
+
+    def __init__(self, conv: nn.Module):
         super().__init__()
-        self.conv = nn.Conv1d(dim, dim, 3, 2, 1)
+        self.conv = conv
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.conv(x)
 
 
-class Upsample1d(nn.Module):
-    def __init__(self, dim: int):
-        super().__init__()
-        self.conv = nn.ConvTranspose1d(dim, dim, 4, 2, 1)
+def downsample1d(dim: int) -> Resample1d:
+    return Resample1d(nn.Conv1d(dim, dim, 3, 2, 1))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.conv(x)
+
+def upsample1d(dim: int) -> Resample1d:
+    return Resample1d(nn.ConvTranspose1d(dim, dim, 4, 2, 1))
 
 
 class ConditionalResidualBlock1D(nn.Module):
@@ -137,12 +140,12 @@ class ConditionalUnet1D(nn.Module):
             return ConditionalResidualBlock1D(i, o, cond_dim, kernel_size, n_groups)
 
         self.down_modules = nn.ModuleList(
-            nn.ModuleList([block(i, o), block(o, o), Downsample1d(o) if n < len(levels) - 1 else nn.Identity()])
+            nn.ModuleList([block(i, o), block(o, o), downsample1d(o) if n < len(levels) - 1 else nn.Identity()])
             for n, (i, o) in enumerate(levels)
         )
         self.mid_modules = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
         self.up_modules = nn.ModuleList(
-            nn.ModuleList([block(2 * o, i), block(i, i), Upsample1d(i)]) for i, o in reversed(levels[1:])
+            nn.ModuleList([block(2 * o, i), block(i, i), upsample1d(i)]) for i, o in reversed(levels[1:])
         )
         self.final_conv = nn.Sequential(
             Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], action_dim, 1)
