@@ -20,7 +20,7 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
     # what results/diversity holds (one training seed; 60k steps, the protocol's default):
     OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp --states 50 \
         --max-episode-steps 300 --curve 20000,40000,60000 --curve-states 50 \
-        --settings none,modal_raw0.01_annealed,modal_norm0.1_annealed
+        --settings none,modal_raw0.01_annealed,modal_norm0.1_annealed,ddim,action
     OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --denoiser mlp --states 30 --max-episode-steps 200 \
         --curve 20000,40000,60000 --settings none,modal_raw0.01_annealed,modal_norm0.1_annealed,ddim,action
     # the 20k rows: the same with --iterations 20000 (curve 10000,20000)
