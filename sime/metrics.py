@@ -57,3 +57,38 @@ def outcome_stats(per_state: np.ndarray) -> dict[str, Any]:
         "all_or_nothing_if_independent": float(grand**trials + (1 - grand) ** trials),
         "histogram": np.bincount(counts.astype(int), minlength=trials + 1).tolist(),
     }
+
+
+def bootstrap_means(arms: Sequence[np.ndarray], resamples: int = 2000, seed: int = 0) -> np.ndarray:
+    """Bootstrap distribution of each arm's mean success, resampling training seeds and
+    evaluation states together, so that differences between arms stay paired.
+
+    Each arm is a (seeds, states) array of per-state success rates, every arm evaluated by the
+    same training seeds on the same states (as ``sime improve`` does). Seeds and states are
+    crossed, not nested, so each resample draws seeds and states independently with
+    replacement and averages the arm over that sub-grid. Returns (resamples, arms).
+    """
+    grids = [np.asarray(a, dtype=float) for a in arms]
+    if not grids or any(g.ndim != 2 for g in grids):
+        raise ValueError("each arm must be a (seeds, states) array")
+    if len({g.shape for g in grids}) != 1:
+        raise ValueError(f"arms must share seeds and states, got shapes {[g.shape for g in grids]}")
+    if resamples < 1:
+        raise ValueError(f"resamples must be positive, got {resamples!r}")
+    seeds, states = grids[0].shape
+    rng = np.random.default_rng(seed)
+    rows = rng.integers(0, seeds, size=(resamples, seeds))
+    cols = rng.integers(0, states, size=(resamples, states))
+    stacked = np.stack(grids)  # (arms, seeds, states)
+    out = np.empty((resamples, len(grids)))
+    for i in range(resamples):
+        out[i] = stacked[:, rows[i]][:, :, cols[i]].mean(axis=(1, 2))
+    return out
+
+
+def interval(samples: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+    """The central ``level`` percentile interval of bootstrap samples."""
+    if not 0 < level < 1:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    low, high = np.quantile(np.asarray(samples, dtype=float), [(1 - level) / 2, (1 + level) / 2])
+    return float(low), float(high)

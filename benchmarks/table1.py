@@ -1,0 +1,219 @@
+"""The paper's Table I (state-based) at CPU scale: π0, baseline π1 and SIME π1′ per task.
+
+One *unit* is one task × one training seed: a ``sime improve`` run under the ``paper``
+protocol (sime/protocol.py) with the CPU-scale changes of :data:`COMMON` and :data:`TASKS`,
+in ``runs/table1/<task>_seed<seed>/``. A killed unit resumes where it stopped when the same
+command runs again. A finished unit's results and wall time go to
+``results/table1/units/<task>_seed<seed>.json``; ``--report`` gathers every finished unit
+into ``results/table1/summary.json`` (one record per task), ``table.txt`` (the paper's
+numbers beside ours) and ``table1.png``, so results accumulate across runs and machines.
+
+Confidence intervals are 95 % bootstrap intervals over training seeds and evaluation states
+(:func:`sime.metrics.bootstrap_means`); arms share seeds and evaluation states, so the
+interval of a difference between arms is paired. With one seed the interval covers the
+evaluation states only, not training noise: compare π0 across seeds for that.
+
+    OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0   # one unit
+    python benchmarks/table1.py --report
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sime.config import ImproveConfig
+from sime.loop import run_improve
+from sime.metrics import bootstrap_means, interval
+from sime.protocol import paper_config
+
+HERE = Path(__file__).parent
+OUT = HERE / "results" / "table1"
+RUNS = Path("runs") / "table1"
+ARMS = ("pi0", "baseline", "sime")
+
+# The paper's Table I (state-based, 4 seeds, 100 states x 5 attempts): pi0, baseline pi1, SIME pi1'.
+PAPER = {
+    "Lift": (0.781, 0.797, 0.848),
+    "Can": (0.658, 0.688, 0.729),
+    "Square": (0.534, 0.556, 0.620),
+    "Transport": (0.555, 0.557, 0.585),
+    "ToolHang": (0.112, 0.190, 0.183),
+}
+
+# Where every unit departs from the paper protocol, and why:
+COMMON: dict[str, Any] = {
+    # the MLP denoiser trains a 60k-step policy in ~25 min on one core; the U-Net takes hours
+    "policy": {"denoiser": "mlp"},
+    "train": {"iterations": 60_000},
+    # sigma 0.01 in raw units collapses success on our normalized-input policies (Lift 0.94 -> 0.42,
+    # results/diversity); sigma 0.1 on normalized inputs is the setting that diversified outcomes there
+    "exploration": {"kind": "modal", "noise_scale": 0.1, "noise_units": "normalized", "schedule": "annealed"},
+    # a state with 3 of 5 successes can never be selected at theta = 0.5: its last attempts are skipped
+    "early_stop": True,
+}
+# Episode limits: long enough for the scripted experts' demos (results/strategies.json), shorter
+# than the paper's 400/500 because failing episodes dominate rollout time.
+TASKS: dict[str, dict[str, Any]] = {
+    "pick-place-wall-v3": {"max_episode_steps": 300},
+    "push-wall-v3": {"max_episode_steps": 300},
+    "Lift": {"max_episode_steps": 200},
+    "Can": {"max_episode_steps": 300},
+}
+
+
+def unit_config(task: str, seed: int) -> ImproveConfig:
+    """The config of the (task, seed) unit."""
+    if task not in TASKS:
+        raise SystemExit(f"unknown task {task!r}; Table I runs {sorted(TASKS)}")
+    return paper_config(task, {**COMMON, **TASKS[task], "seeds": [seed]})
+
+
+def run_unit(task: str, seed: int) -> Path:
+    """Run (or resume) one unit; on success write its results and total wall time."""
+    run = RUNS / f"{task}_seed{seed}"
+    run.mkdir(parents=True, exist_ok=True)
+    wall_log = run / "wall_s.json"
+    sessions = json.loads(wall_log.read_text()) if wall_log.exists() else []
+    start = time.time()
+    try:
+        results = run_improve(unit_config(task, seed), run)
+    finally:  # a killed unit still counts the time it spent
+        wall_log.write_text(json.dumps(sessions + [round(time.time() - start, 1)]))
+    out = OUT / "units" / f"{task}_seed{seed}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"wall_s": json.loads(wall_log.read_text()), "results": results}, indent=2))
+    return out
+
+
+def per_state(results: dict[str, Any], arm: str, in_sample: bool = False) -> np.ndarray:
+    """Per-state success rates of an arm's policy (pi0: round 0; the others: round 1)."""
+    seed = next(iter(results["seeds"].values()))
+    entry = seed["rounds"][0]["init"] if arm == "pi0" else seed["rounds"][1][arm]
+    outcome = entry["eval"]["in_sample"] if in_sample else entry["eval"]
+    return np.asarray(outcome["per_state_successes"]) / outcome["attempts"]
+
+
+def task_record(task: str, units: list[dict[str, Any]]) -> dict[str, Any]:
+    """Table I's record for one task, over its finished units (one per training seed)."""
+    cfg = units[0]["results"]["config"]
+    grids = [np.stack([per_state(u["results"], arm) for u in units]) for arm in ARMS]
+    boot = bootstrap_means(grids)
+    record: dict[str, Any] = {
+        "task": task,
+        "demos": cfg["demos"],
+        "seeds": [int(s) for u in units for s in u["results"]["seeds"]],
+        "eval_states": cfg["eval_states"],
+        "eval_attempts": cfg["eval_attempts"],
+    }
+    for i, arm in enumerate(ARMS):
+        record[arm] = float(grids[i].mean())
+        record[f"{arm}_ci"] = list(interval(boot[:, i]))
+    for i, arm in ((1, "baseline"), (2, "sime")):
+        record[f"{arm}_gain"] = (record[arm] - record["pi0"]) / record["pi0"] if record["pi0"] else None
+        record[f"{arm}_minus_pi0_ci"] = list(interval(boot[:, i] - boot[:, 0]))
+    record["sime_minus_baseline_ci"] = list(interval(boot[:, 2] - boot[:, 1]))
+    record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
+    record["in_sample"] = {arm: float(np.mean([per_state(u["results"], arm, True) for u in units])) for arm in ARMS}
+    arms = [u["results"]["seeds"] for u in units]
+    record["selected"] = {
+        arm: [s["rounds"][1][arm]["selected"] for seed in arms for s in seed.values()] for arm in ("baseline", "sime")
+    }
+    record["collected"] = {
+        arm: [s["rounds"][1][arm]["collected"]["success_rate"] for seed in arms for s in seed.values()]
+        for arm in ("baseline", "sime")
+    }
+    record["wall_s"] = [sum(u["wall_s"]) for u in units]
+    record["setting"] = {"denoiser": cfg["policy"].get("denoiser", "unet"), "train_steps": cfg["train"]["iterations"]}
+    return record
+
+
+def report() -> list[dict[str, Any]]:
+    by_task: dict[str, list[dict[str, Any]]] = {}
+    for path in sorted((OUT / "units").glob("*.json")):
+        unit = json.loads(path.read_text())
+        by_task.setdefault(unit["results"]["config"]["task"], []).append(unit)
+    records = [task_record(task, units) for task, units in by_task.items()]
+    (OUT / "summary.json").write_text(json.dumps(records, indent=2))
+    (OUT / "table.txt").write_text(table_text(records) + "\n")
+    plot(records)
+    return records
+
+
+def table_text(records: list[dict[str, Any]]) -> str:
+    lines = [
+        "Table I at CPU scale: success on held-out states (95% bootstrap CI over seeds and states);",
+        "paper: 4 seeds, 100 x 5 (its baseline and SIME numbers are round 1 of the same loop)",
+        f"{'task':<20}{'seeds':>6}{'states':>9}  {'pi0':>20}  {'baseline':>27}  {'SIME':>27}  {'SIME-base CI':>16}  paper pi0/base/SIME",
+    ]
+    for r in records:
+        cells = []
+        for arm in ARMS:
+            low, high = r[f"{arm}_ci"]
+            gain = "" if arm == "pi0" else f" {r[f'{arm}_gain'] * 100:+5.1f}%" if r[f"{arm}_gain"] is not None else ""
+            cells.append(f"{r[arm]:.3f} [{low:.3f},{high:.3f}]{gain}")
+        diff = "[{:+.3f},{:+.3f}]".format(*r["sime_minus_baseline_ci"])
+        paper = "/".join(f"{v:.3f}" for v in PAPER[r["task"]]) if r["task"] in PAPER else "-"
+        lines.append(
+            f"{r['task']:<20}{len(r['seeds']):>6}{r['eval_states']:>5}x{r['eval_attempts']:<3}  "
+            f"{cells[0]:>20}  {cells[1]:>27}  {cells[2]:>27}  {diff:>16}  {paper}"
+        )
+    gains = {arm: [r[f"{arm}_gain"] for r in records if r[f"{arm}_gain"] is not None] for arm in ("baseline", "sime")}
+    if gains["sime"]:
+        lines.append(
+            f"average increment over {len(gains['sime'])} task(s): baseline {np.mean(gains['baseline']) * 100:+.1f}%, "
+            f"SIME {np.mean(gains['sime']) * 100:+.1f}% (paper, 5 tasks: +5.6%, +12.3%)"
+        )
+    for r in records:
+        lines.append(
+            f"{r['task']}: pi0 per seed {' '.join(f'{v:.3f}' for v in r['pi0_per_seed'])}; in-sample pi0/base/SIME "
+            + "/".join(f"{r['in_sample'][a]:.3f}" for a in ARMS)
+            + f"; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
+            f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
+        )
+    return "\n".join(lines)
+
+
+def plot(records: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"pi0": "tab:gray", "baseline": "tab:blue", "sime": "tab:orange"}
+    fig, ax = plt.subplots(figsize=(max(4, 2.2 * len(records)), 3.2))
+    for t, r in enumerate(records):
+        for i, arm in enumerate(ARMS):
+            x = t + (i - 1) * 0.27
+            low, high = r[f"{arm}_ci"]
+            ax.bar(x, r[arm], 0.25, color=colors[arm], label=arm if t == 0 else None)
+            ax.errorbar(x, r[arm], [[r[arm] - low], [high - r[arm]]], color="black", capsize=3)
+            if r["task"] in PAPER:
+                ax.plot(x, PAPER[r["task"]][i], "k_", markersize=14, label="paper" if (t, i) == (0, 0) else None)
+    ax.set_xticks(range(len(records)), [f"{r['task']}\n{len(r['seeds'])} seed(s)" for r in records])
+    ax.set_ylabel("held-out success")
+    ax.set_ylim(0, 1.02)
+    ax.set_title("Table I at CPU scale (95% bootstrap CI)")
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(OUT / "table1.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("task", nargs="?", help=f"one of {sorted(TASKS)}")
+    parser.add_argument("--seed", type=int, default=0, help="training seed of the unit")
+    parser.add_argument("--report", action="store_true", help="only gather the finished units")
+    args = parser.parse_args()
+    if args.task:
+        print(f"wrote {run_unit(args.task, args.seed)}", flush=True)
+    if args.task or args.report:
+        print(table_text(report()))
+    else:
+        parser.error("give a task, or --report")

@@ -1,0 +1,46 @@
+"""Bootstrap intervals of Table I: paired over arms, exact on degenerate grids, clear on bad input."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sime.metrics import bootstrap_means, interval
+
+grids = st.tuples(st.integers(1, 4), st.integers(1, 12), st.integers(0, 2**31 - 1)).map(
+    lambda t: np.random.default_rng(t[2]).integers(0, 6, size=(t[0], t[1])) / 5
+)
+
+
+@settings(max_examples=30, deadline=None)
+@given(grid=grids, shift=st.floats(-0.5, 0.5))
+def test_paired_difference_of_a_shifted_arm_is_exactly_the_shift(grid, shift):
+    boot = bootstrap_means([grid, grid + shift], resamples=50)
+    np.testing.assert_allclose(boot[:, 1] - boot[:, 0], shift, atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(grid=grids)
+def test_interval_lies_within_the_grid_and_holds_the_mean_of_a_constant_grid(grid):
+    low, high = interval(bootstrap_means([grid], resamples=200)[:, 0])
+    assert grid.min() - 1e-12 <= low <= high <= grid.max() + 1e-12
+    constant = np.full_like(grid, grid.mean())
+    assert interval(bootstrap_means([constant], resamples=20)[:, 0]) == pytest.approx((grid.mean(), grid.mean()))
+
+
+def test_bootstrap_is_seeded_and_centred():
+    grid = np.random.default_rng(0).random((3, 100))
+    a, b = bootstrap_means([grid], seed=7), bootstrap_means([grid], seed=7)
+    np.testing.assert_array_equal(a, b)
+    assert a.mean() == pytest.approx(grid.mean(), abs=0.01)
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="share seeds and states"):
+        bootstrap_means([np.zeros((2, 5)), np.zeros((2, 4))])
+    with pytest.raises(ValueError, match="seeds, states"):
+        bootstrap_means([np.zeros(5)])
+    with pytest.raises(ValueError, match="resamples"):
+        bootstrap_means([np.zeros((1, 2))], resamples=0)
+    with pytest.raises(ValueError, match="level"):
+        interval(np.zeros(3), level=1.5)
