@@ -92,6 +92,23 @@ def _add_rollout(p: argparse.ArgumentParser, default_seed: int, seed_help: str) 
     p.add_argument("--seed", type=int, default=default_seed, help=seed_help)
     p.add_argument("--num-envs", type=int, default=8, help="simulator worker processes (default: %(default)s)")
     p.add_argument("--max-episode-steps", type=int, default=None, help="episode limit (default: the task's)")
+    _add_ray(p)
+
+
+def _add_ray(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="play rollouts on Ray actors (pip install 'sime[ray]'): no ADDRESS starts Ray here; "
+        "'auto' or host:port joins a cluster started with `ray start --head`",
+    )
+
+
+def _backend(args: argparse.Namespace) -> dict[str, str | None]:
+    return {"backend": "local"} if args.ray is None else {"backend": "ray", "address": args.ray or None}
 
 
 # --- commands -------------------------------------------------------------------------------------
@@ -170,6 +187,7 @@ def _rollouts(args: argparse.Namespace, exploration: Exploration, store_path: Pa
         args.seed,
         store,
         num_envs=args.num_envs,
+        **_backend(args),
     )
     if store is not None:
         store.consolidate()
@@ -243,7 +261,7 @@ def cmd_improve(args: argparse.Namespace) -> None:
     from sime.report import result_table, write_report
 
     config = improve_config(args)
-    results = run_improve(config, args.out)
+    results = run_improve(config, args.out, **_backend(args))
     write_report(args.out)
     print(result_table(results))
     print(f"\nresults, checkpoints, episodes and plots in {args.out}")
@@ -335,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "improve",
         help="run the whole SIME loop into a folder (resumes)",
-        usage="sime improve [--protocol {default,paper}] [--config FILE] [--set JSON] [--out DIR] [--SETTING VALUE ...]",
+        usage="sime improve [--protocol {default,paper}] [--config FILE] [--set JSON] [--out DIR] [--ray [ADDRESS]] [--SETTING VALUE ...]",
     )
     p.add_argument(
         "--protocol",
@@ -347,6 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, help="JSON file of settings")
     p.add_argument("--set", default="{}", help='more settings as JSON, e.g. \'{"rounds": 2, "train": {"iterations": 500}}\'')
     p.add_argument("--out", type=Path, default=Path("runs/improve"), help="run folder (default: %(default)s)")
+    _add_ray(p)
     _add_settings(p)
     p.set_defaults(func=cmd_improve)
 

@@ -25,7 +25,7 @@ from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset
 from sime.episodes import Episode
 from sime.metrics import success_summary
 from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
-from sime.rollout import Exploration, collect, make_vector_env, state_seeds
+from sime.rollout import Backend, Exploration, collect, make_vector_env, state_seeds
 from sime.selection import cannot_be_selected
 from sime.storage import EpisodeStore, read_hdf5
 
@@ -40,12 +40,21 @@ def collection_seed(round_: int) -> int:
 class ImproveRun:
     """One ``sime improve`` run folder: builds, or picks up, every artifact of the loop."""
 
-    def __init__(self, config: ImproveConfig, out: str | Path, env_fn: Callable | None = None, progress: bool = True):
+    def __init__(
+        self,
+        config: ImproveConfig,
+        out: str | Path,
+        env_fn: Callable | None = None,
+        progress: bool = True,
+        backend: Backend = "local",
+        address: str | None = None,
+    ):
         if env_fn is None:  # the task suites know their names: check before anything is written
             from sime.envs import canonical_task
 
             config = dataclasses.replace(config, task=canonical_task(config.task))
         self.config, self.out, self.progress = config, Path(out), progress
+        self.backend, self.address = backend, address  # where rollouts run; results do not depend on it
         self._check_disjoint_states()
         self._check_folder()
         self.env_fn = env_fn or self._default_env_fn()
@@ -146,7 +155,7 @@ class ImproveRun:
     def _workers(self):
         if self._envs is None:
             attempts = max(self.config.collect_attempts, self.config.eval_attempts)
-            self._envs = make_vector_env(self.env_fn, self.config.num_envs, attempts)
+            self._envs = make_vector_env(self.env_fn, self.config.num_envs, attempts, backend=self.backend, address=self.address)
         return self._envs
 
     def close(self) -> None:
@@ -261,6 +270,9 @@ def summarize(results: Results) -> dict[str, list[SummaryRow]]:
     return {"table": table}
 
 
-def run_improve(config: ImproveConfig, out: str | Path, progress: bool = True) -> Results:
-    """Run (or resume) the whole loop into ``out``; returns what it writes to ``results.json``."""
-    return ImproveRun(config, out, progress=progress).run()
+def run_improve(
+    config: ImproveConfig, out: str | Path, progress: bool = True, backend: Backend = "local", address: str | None = None
+) -> Results:
+    """Run (or resume) the whole loop into ``out``; returns what it writes to ``results.json``.
+    ``backend="ray"`` plays rollouts on the Ray cluster at ``address`` (:mod:`sime.ray_backend`)."""
+    return ImproveRun(config, out, progress=progress, backend=backend, address=address).run()

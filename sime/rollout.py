@@ -1,12 +1,14 @@
 """Batched multi-attempt rollouts of a chunk policy, with the paper's exploration settings.
 
-Each worker process holds one env inside a :class:`~sime.MultiAttemptWrapper` and plays all
-attempts of one initial state (restored and checked by the wrapper), while the N workers
-play N initial states side by side; the policy is called once per action chunk for all N
-workers. Finished episodes go to an :class:`~sime.storage.EpisodeStore` as they end, so a
-killed collection resumes where it stopped, and reproducibly: initial state s is always
-played by worker s mod N, in its own batch row, with noise seeded from (seed, s, attempt)
-(:mod:`sime.rng`), so a resumed run's episodes equal an uninterrupted run's bit for bit.
+Each worker process holds one env inside a :class:`~sime.MultiAttemptWrapper`; the policy is
+called once per action chunk for all N workers. A job is one (initial state, attempt), and a
+state's attempts are spread over the workers (the wrapper restores the state from its seed
+on any worker), so the last states do not leave most workers idle. Finished
+episodes go to an :class:`~sime.storage.EpisodeStore` as they end, so a killed collection
+resumes where it stopped, and reproducibly: an episode depends only on its (state, attempt),
+never on the worker or batch row that played it, because every row's noise is seeded from
+(seed, state, attempt) (:mod:`sime.rng`); a resumed run's episodes equal an uninterrupted
+run's bit for bit.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from sime.wrappers import MultiAttemptWrapper
 
 EnvFactory = Callable[[], gym.Env]
 ExplorationKind = Literal["none", "modal", "action", "ddim"]
+Backend = Literal["local", "ray"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,8 +107,23 @@ def state_seeds(seed: int, num_states: int) -> list[int]:
     return np.random.default_rng(seed).integers(0, 2**31 - 1, size=num_states).tolist()
 
 
-def make_vector_env(env_fn: EnvFactory, num_envs: int, attempts: int, asynchronous: bool = True) -> gym.vector.VectorEnv:
-    """N workers, each ``MultiAttemptWrapper(env_fn(), attempts)``, with resets under our control."""
+def make_vector_env(
+    env_fn: EnvFactory,
+    num_envs: int,
+    attempts: int,
+    asynchronous: bool = True,
+    backend: Backend = "local",
+    address: str | None = None,
+) -> gym.vector.VectorEnv:
+    """N workers, each ``MultiAttemptWrapper(env_fn(), attempts)``, with resets under our control:
+    local processes (``asynchronous``) or this process, or Ray actors on the cluster at
+    ``address`` (:mod:`sime.ray_backend`; None starts Ray on this machine)."""
+    if backend == "ray":
+        from sime.ray_backend import RayVectorEnv
+
+        return RayVectorEnv(env_fn, num_envs, attempts, address)
+    if backend != "local":
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     fns = [lambda: MultiAttemptWrapper(env_fn(), attempts=attempts)] * num_envs
     kwargs = dict(autoreset_mode=gym.vector.AutoresetMode.DISABLED)
     if asynchronous:
@@ -129,6 +147,8 @@ def collect(
     timing: dict[str, float] | None = None,
     desc: str = "rollouts",
     stop_state: Callable[[int, int], bool] | None = None,
+    backend: Backend = "local",
+    address: str | None = None,
 ) -> list[Episode]:
     """Roll ``policy`` out ``attempts`` times from each of ``num_states`` initial states.
 
@@ -142,6 +162,7 @@ def collect(
     labels the progress bar. ``stop_state(successes, attempts_played)`` returning True ends a
     state's attempts early (selection-aware early stopping,
     :func:`~sime.selection.cannot_be_selected`); such a state then has fewer episodes.
+    ``backend="ray"`` plays on Ray actors (:mod:`sime.ray_backend`) of the cluster at ``address``.
     """
     if num_states < 1 or attempts < 1 or num_envs < 1:
         raise ValueError(f"num_states, attempts and num_envs must be positive, got {num_states}, {attempts}, {num_envs}")
@@ -155,20 +176,24 @@ def collect(
     if jobs:
         owned = envs is None
         if owned:  # sized by the states, not the jobs left, so that a resumed run batches the same way
-            envs = make_vector_env(env_fn, min(num_envs, num_states), attempts, asynchronous)
+            envs = make_vector_env(env_fn, min(num_envs, num_states), attempts, asynchronous, backend, address)
         generator = RowGenerators(envs.num_envs)
         threads = torch.get_num_threads()
-        if isinstance(envs, gym.vector.AsyncVectorEnv):
+        if not isinstance(envs, gym.vector.SyncVectorEnv):
             # Worker processes simulate meanwhile; torch's spinning intra-op threads would fight them.
             torch.set_num_threads(1)
         try:
             check_observation_space(policy.config, envs.single_observation_space)
             with exploring(policy, exploration, generator) as sampling:
                 agent = PolicyAgent(policy, envs.num_envs, generator=generator, **sampling)
-                runner = _BatchRunner(envs, agent, seed, seeds, attempts, provenance, store, done, stop_state)
+                runner = _BatchRunner(envs, agent, seed, seeds, attempts, provenance, store, done, stop_state, previous)
                 finished = runner.run(jobs, progress, desc)
                 if timing is not None:
-                    timing.update(policy_s=runner.policy_seconds, env_s=runner.env_seconds)
+                    timing.update(
+                        policy_s=runner.policy_seconds,
+                        env_s=runner.env_seconds,
+                        idle_row_share=1 - runner.busy_row_steps / max(1, runner.row_steps),
+                    )
         finally:
             torch.set_num_threads(threads)
             if owned:
@@ -178,89 +203,146 @@ def collect(
 
 
 class _BatchRunner:
-    """Steps N workers together; worker i plays the jobs (initial states) s with s mod N = i, in order."""
+    """Steps N workers together; job (state s, attempt a) is played by worker (s·A + a) mod N.
 
-    def __init__(self, envs, agent: PolicyAgent, seed: int, seeds, attempts, provenance, store, done, stop_state=None):
+    Spreading a state's A attempts over workers keeps the tail short: a worker's unit of work
+    is one episode, not a state's A episodes of correlated length. The assignment is fixed so
+    that a resumed run plays every episode in the same batch row as an uninterrupted one
+    (a row's arithmetic can depend on its position in the batch). With ``stop_state``, a
+    state's episodes are released in attempt order, so early stopping sees the same prefix
+    however the attempts interleave; attempts past the stopping point are dropped.
+    """
+
+    def __init__(self, envs, agent: PolicyAgent, seed: int, seeds, attempts, provenance, store, done, stop_state, previous):
         self.envs, self.agent, self.seed, self.seeds, self.attempts = envs, agent, seed, seeds, attempts
         self.provenance, self.store, self.done, self.stop_state = provenance, store, done, stop_state
         n = envs.num_envs
-        self.job = [-1] * n  # initial state each worker plays (−1: idle)
-        self.attempt = [0] * n
-        self.wins = [0] * n  # successes so far of the state each worker plays
-        self.skipped = 0  # attempts that early stopping left out
+        self.job: list[tuple[int, int] | None] = [None] * n
         self.trace: list[list] = [[] for _ in range(n)]
+        self.outcomes: dict[int, dict[int, bool]] = {}  # per state: attempt -> success, stored or finished
+        self.held: dict[int, dict[int, Episode]] = {}  # finished, waiting for the attempts before them
+        self.stopped: dict[int, int] = {}  # state -> attempts kept when early stopping ended it
+        for ep in previous:
+            self.outcomes.setdefault(ep.initial_state_id, {})[ep.attempt] = ep.success
+        self.skipped = 0
+        self.busy_row_steps = self.row_steps = 0
         self.policy_seconds = self.env_seconds = 0.0
 
     def run(self, jobs: list[int], progress: bool, desc: str) -> list[Episode]:
         n = self.envs.num_envs
-        queue = [[s for s in jobs if s % n == i] for i in range(n)]
+        todo = [(s, a) for s in jobs for a in range(self.attempts) if a not in self.outcomes.get(s, {})]
+        self.queues = [[(s, a) for s, a in todo if (s * self.attempts + a) % n == i] for i in range(n)]
+        total = len(todo)
         finished: list[Episode] = []
-        bar = tqdm(total=len(jobs) * self.attempts, desc=desc, disable=not progress)
-        obs = self._reset(np.ones(n, bool), queue)
-        while any(j >= 0 for j in self.job):
+        bar = tqdm(total=total, desc=desc, disable=not progress)
+        obs = self._reset(np.ones(self.envs.num_envs, bool))
+        while any(j is not None for j in self.job):
             tick = time.perf_counter()
             actions = self.agent.act(obs)
             tock = time.perf_counter()
             next_obs, rewards, terminated, truncated, infos = self.envs.step(actions)
             self.policy_seconds += tock - tick
             self.env_seconds += time.perf_counter() - tock
+            busy = [i for i, j in enumerate(self.job) if j is not None]
+            self.busy_row_steps += len(busy)
+            self.row_steps += self.envs.num_envs
             ended = np.logical_or(terminated, truncated)
-            for i in range(n):
-                if self.job[i] < 0:
+            lost = infos.get("worker_lost", np.zeros(len(ended), bool))  # a Ray actor died (sime.ray_backend)
+            for i in busy:
+                if lost[i]:  # replay the whole episode, in this row, on the actor that replaced it
+                    self.queues[i].insert(0, self.job[i])
+                    self.job[i], self.trace[i] = None, []
                     continue
                 self.trace[i].append((_slot(obs, i), actions[i], rewards[i], bool(infos["success"][i])))
                 if ended[i]:
-                    episode = self._finish(i)
-                    finished.append(episode)
-                    bar.total = len(jobs) * self.attempts - self.skipped
+                    finished += self._finish(i)
+                    bar.total = total - self.skipped
                     bar.update(1)
                     wins = sum(ep.success for ep in finished)
                     bar.set_postfix(
-                        states=f"{len({e.initial_state_id for e in finished})}", success=f"{wins / len(finished):.2f}"
+                        states=f"{len({e.initial_state_id for e in finished})}", success=f"{wins / max(1, len(finished)):.2f}"
                     )
             obs = next_obs
             if ended.any():
-                obs = self._merge(obs, self._reset(ended, queue), ended)
+                obs = self._merge(obs, self._reset(ended), ended)
         bar.close()
         return finished
 
-    def _finish(self, i: int) -> Episode:
-        steps = self.trace[i]
-        self.trace[i] = []
+    def _finish(self, i: int) -> list[Episode]:
+        """Close worker i's episode; return the episodes this releases (stored, in attempt order)."""
+        steps, (state, attempt) = self.trace[i], self.job[i]
+        self.trace[i], self.job[i] = [], None
         keys = steps[0][0].keys()
         episode = Episode(
             observations={k: np.stack([s[0][k] for s in steps]) for k in keys},
             actions=np.stack([s[1] for s in steps]),
             rewards=np.array([s[2] for s in steps], np.float32),
             success=any(s[3] for s in steps),
-            initial_state_id=self.job[i],
-            attempt=self.attempt[i],
+            initial_state_id=state,
+            attempt=attempt,
             metadata=dict(self.provenance),
         )
-        if self.store is not None and episode.key not in self.done:
-            self.store.append(episode)
-            self.done.add(episode.key)
-        self.attempt[i] += 1
-        self.wins[i] += episode.success
-        stop = self.stop_state is not None and self.stop_state(self.wins[i], self.attempt[i])
-        if self.attempt[i] == self.attempts or stop:
-            self.job[i] = -1  # this state is done; _reset hands out the next one
-            self.skipped += self.attempts - self.attempt[i]
-        return episode
+        if self.stop_state is None:
+            return self._release([episode])
+        if state in self.stopped:
+            return []  # begun before early stopping ended its state
+        self.outcomes.setdefault(state, {})[attempt] = episode.success
+        self.held.setdefault(state, {})[attempt] = episode
+        keep = self._stop_point(state)
+        if keep is not None:
+            self.stopped[state] = keep
+        ready = [a for a in sorted(self.held[state]) if a < (keep if keep is not None else self._first_missing(state))]
+        released = self._release([self.held[state].pop(a) for a in ready])
+        if keep is not None:
+            self.held.pop(state)
+        return released
 
-    def _reset(self, mask: np.ndarray, queue: list[list[int]]):
-        seeds: list[int | None] = [None] * self.envs.num_envs
+    def _release(self, episodes: list[Episode]) -> list[Episode]:
+        for episode in episodes:
+            if self.store is not None and episode.key not in self.done:
+                self.store.append(episode)
+                self.done.add(episode.key)
+        return episodes
+
+    def _first_missing(self, state: int) -> int:
+        known = self.outcomes.get(state, {})
+        return next(a for a in range(self.attempts + 1) if a not in known)
+
+    def _stop_point(self, state: int) -> int | None:
+        """How many attempts early stopping keeps of ``state``, once its known prefix decides it."""
+        known, wins = self.outcomes[state], 0
+        for played in range(1, self.attempts + 1):
+            if played - 1 not in known:
+                return None
+            wins += known[played - 1]
+            if self.stop_state(wins, played):
+                return played if played < self.attempts else None
+        return None
+
+    def _next_job(self, i: int) -> tuple[int, int] | None:
+        while self.queues[i]:
+            state, attempt = self.queues[i].pop(0)
+            if state not in self.stopped:
+                return state, attempt
+            self.skipped += 1  # early stopping ended its state meanwhile
+        return None
+
+    def _reset(self, mask: np.ndarray):
+        n = self.envs.num_envs
+        seeds: list[int | None] = [None] * n
+        attempts: list[int | None] = [None] * n
         for i in np.flatnonzero(mask):
-            if self.job[i] < 0 and queue[i]:
-                self.job[i], self.attempt[i], self.wins[i] = queue[i].pop(0), 0, 0
-                seeds[i] = self.seeds[self.job[i]]  # attempt 0: a new initial state
-            if self.job[i] >= 0:
-                self.agent.generator.seed(int(i), episode_seed(self.seed, self.job[i], self.attempt[i]))
+            self.job[i] = self._next_job(int(i))
+            if self.job[i] is not None:
+                state, attempt = self.job[i]
+                seeds[i], attempts[i] = self.seeds[state], attempt
+                self.agent.generator.seed(int(i), episode_seed(self.seed, state, attempt))
             self.agent.reset(int(i))
+        self.envs.set_attr("next_attempt", attempts)
         obs, infos = self.envs.reset(seed=seeds, options={"reset_mask": mask})
         for i in np.flatnonzero(mask):
-            if self.job[i] >= 0 and infos["attempt"][i] != self.attempt[i]:
-                raise RuntimeError(f"worker {i} is at attempt {infos['attempt'][i]}, expected {self.attempt[i]}")
+            if self.job[i] is not None and infos["attempt"][i] != self.job[i][1]:
+                raise RuntimeError(f"worker {i} is at attempt {infos['attempt'][i]}, expected {self.job[i][1]}")
         return obs
 
     @staticmethod

@@ -33,6 +33,12 @@ class MultiAttemptWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
     ``reset_callback(initial_state_id, attempt)``: it is called before each repeated reset
     and trusted.
 
+    To spread one state's attempts over several envs (each its own process), set
+    ``next_attempt = a`` before ``reset(seed=s)``: that reset plays attempt ``a`` of the first
+    state drawn from ``s``, drawing it and then restoring it when this env has not played
+    that state, exactly as a repeated reset restores it; later plain resets go on from there.
+    Vector envs set it per worker with ``set_attr("next_attempt", [...])``.
+
     Observation wrappers belong outside this wrapper: the state API returns the unwrapped
     env's observation.
 
@@ -55,6 +61,11 @@ class MultiAttemptWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
         [(0, 0), (0, 1), (0, 2), (1, 0)]
         >>> bool((firsts[0][0] == firsts[2][0]).all()), bool((firsts[0][0] == firsts[3][0]).all())
         (True, False)
+        >>> other = MultiAttemptWrapper(gym.make("CartPole-v1"), attempts=3)
+        >>> other.next_attempt = 2
+        >>> obs, info = other.reset(seed=0)
+        >>> info["attempt"], bool((obs == firsts[0][0]).all())
+        (2, True)
     """
 
     def __init__(
@@ -78,7 +89,9 @@ class MultiAttemptWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
         self.uses_state_api = _has_state_api(env.unwrapped)
         if self.uses_state_api and reset_callback is None:
             _reject_observation_wrappers(env)
+        self.next_attempt: int | None = None
         self._rng = np.random.default_rng()
+        self._sequence_seed: int | None = None
         self._resets = 0
         self._state_id = -1
         self._state_seed: int | None = None
@@ -86,10 +99,11 @@ class MultiAttemptWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
         self._first_obs: Any = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[ObsType, dict[str, Any]]:
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-            self._resets = 0
-            self._state_id = -1
+        target, self.next_attempt = self.next_attempt, None
+        if target is not None:
+            self._seek(seed, target, options)
+        elif seed is not None:
+            self._start_sequence(seed)
         attempt = self._resets % self.attempts
         self._resets += 1
         if attempt == 0:
@@ -98,6 +112,27 @@ class MultiAttemptWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
             obs, info = self._restore(attempt, options)
         info = dict(info, initial_state_id=self._state_id, attempt=attempt, initial_state_seed=self._state_seed)
         return obs, info
+
+    def _start_sequence(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._sequence_seed = seed
+        self._resets = 0
+        self._state_id = -1
+
+    def _seek(self, seed: int | None, attempt: int, options: dict[str, Any] | None) -> None:
+        """Make the coming reset attempt ``attempt`` of the first state of sequence ``seed``."""
+        if seed is None:
+            raise ValueError("next_attempt needs reset(seed=...): the seed names the initial state")
+        if not 0 <= attempt < self.attempts:
+            raise ValueError(f"next_attempt must be in [0, {self.attempts}), got {attempt!r}")
+        holds_state = self._sequence_seed == seed and self._state_id == 0
+        if attempt > 0 and not holds_state:
+            self._start_sequence(seed)
+            self._resets = 1
+            self._draw_new_state(options)  # record the state here, then restore it as attempt ``attempt``
+        elif attempt == 0:
+            self._start_sequence(seed)
+        self._resets = attempt
 
     def _draw_new_state(self, options: dict[str, Any] | None) -> tuple[Any, dict[str, Any]]:
         self._state_id += 1

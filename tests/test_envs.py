@@ -67,6 +67,11 @@ def test_robosuite_reset_seed_repeats_and_wrapper_restores():
     c, _ = env.reset()
     assert not np.array_equal(a["object"], c["object"])
     env.close()
+    other = MultiAttemptWrapper(make_env("Can"), attempts=2)  # another worker, asked for attempt 1 only
+    other.next_attempt = 1
+    d, info_d = other.reset(seed=11)
+    assert info_d["attempt"] == 1 and all(np.array_equal(a[k], d[k]) for k in a)
+    other.close()
 
 
 def test_metaworld_restore_is_bitwise_and_success_is_sticky():

@@ -111,6 +111,19 @@ def test_early_stopped_states_resume_without_replaying(policy, tmp_path):
     assert timing == {}  # nothing was rolled out again
 
 
+def test_attempts_spread_over_workers_equal_attempts_played_in_turn(policy):
+    """Four workers share each state's attempts; one worker plays them in turn: same episodes."""
+    stop = lambda wins, played: played == 2 and wins == 0  # noqa: E731
+    run = partial(collect, policy, ENV, 3, 3, Exploration("ddim"), 4, progress=False, stop_state=stop)
+    timing = {}
+    spread, in_turn = run(num_envs=4, timing=timing), run(num_envs=1, asynchronous=False)
+    assert [e.key for e in spread] == [e.key for e in in_turn]
+    for a, b in zip(spread, in_turn):
+        assert np.array_equal(a.observations["obs"][0], b.observations["obs"][0])
+        np.testing.assert_allclose(a.actions, b.actions, atol=1e-5)  # batch rows round alike to ~1e-6
+    assert 0 <= timing["idle_row_share"] < 1
+
+
 def test_early_stop_needs_inter_demo_selection():
     with pytest.raises(ValueError, match="early_stop needs selection 'inter_demo'"):
         ImproveConfig(early_stop=True, selection="random")

@@ -2,6 +2,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sime import MultiAttemptWrapper, NonRepeatableResetError
 
@@ -118,3 +120,30 @@ def test_bad_arguments_and_observation_wrappers():
         MultiAttemptWrapper(gym.wrappers.TransformObservation(StatefulCartPole(), lambda o: o * 2, None), attempts=2)
     with pytest.raises(TypeError, match="reset_callback"):
         MultiAttemptWrapper(gym.make("CartPole-v1"), reset_callback=3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(attempts=st.integers(1, 5), seed=st.integers(0, 2**31 - 1), data=st.data())
+def test_next_attempt_on_a_fresh_env_plays_the_attempt_an_env_in_turn_plays(attempts, seed, data):
+    in_turn = MultiAttemptWrapper(StatefulCartPole(), attempts=attempts)
+    played = collect_first_obs(in_turn, attempts, seed)
+    target = data.draw(st.integers(0, attempts - 1))
+    other = MultiAttemptWrapper(StatefulCartPole(), attempts=attempts)
+    other.reset(seed=seed + 1)  # holding another state must not matter
+    other.next_attempt = target
+    obs, info = other.reset(seed=seed)
+    assert np.array_equal(obs, played[target][0]) and info["attempt"] == target
+    assert other.unwrapped.restores == (1 if target else 0)
+    if target + 1 < attempts:  # plain resets go on from the sought attempt
+        obs, info = other.reset()
+        assert info["attempt"] == target + 1 and np.array_equal(obs, played[target + 1][0])
+
+
+def test_next_attempt_needs_a_seed_and_an_attempt_in_range():
+    env = MultiAttemptWrapper(StatefulCartPole(), attempts=3)
+    env.next_attempt = 1
+    with pytest.raises(ValueError, match="seed"):
+        env.reset()
+    env.next_attempt = 3
+    with pytest.raises(ValueError, match=r"\[0, 3\), got 3"):
+        env.reset(seed=0)

@@ -1,0 +1,74 @@
+"""Rollouts on Ray actors (real Ray, real Meta-World): the same episodes as the local workers,
+and an actor killed in the middle of an episode costs nothing but the replay."""
+
+from functools import partial
+
+import numpy as np
+import pytest
+import torch
+
+ray = pytest.importorskip("ray")
+pytest.importorskip("metaworld")
+
+from sime import DiffusionPolicy  # noqa: E402
+from sime.envs import make_env  # noqa: E402
+from sime.ray_backend import RayVectorEnv  # noqa: E402
+from sime.rollout import Exploration, collect  # noqa: E402
+from sime.storage import EpisodeStore  # noqa: E402
+
+ENV = partial(make_env, "reach-v3", max_episode_steps=24)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    torch.manual_seed(0)
+    p = DiffusionPolicy(obs_dim=39, action_dim=4, down_dims=(16, 32), step_embed_dim=16, horizon=8, n_action_steps=4)
+    p.fit_normalizers(torch.randn(200, 39), torch.rand(200, 4) * 2 - 1)
+    return p.eval()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+class KillingVectorEnv(RayVectorEnv):
+    """Kills the actor of row 1 at a given step, as a lost node would, and waits until it is gone."""
+
+    def __init__(self, *args, kill_at_step, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.kill_at_step, self.steps = kill_at_step, 0
+
+    def step(self, actions):
+        self.steps += 1
+        if self.steps == self.kill_at_step:
+            victim = self.actors[1]
+            ray.kill(victim)
+            with pytest.raises(ray.exceptions.RayActorError):
+                ray.get(victim.pid.remote(), timeout=30)
+        return super().step(actions)
+
+
+def same(a, b):
+    assert [e.key for e in a] == [e.key for e in b]
+    for x, y in zip(a, b):
+        assert np.array_equal(x.actions, y.actions) and np.array_equal(x.observations["obs"], y.observations["obs"])
+
+
+def test_ray_actors_play_the_episodes_local_workers_play(policy):
+    run = partial(collect, policy, ENV, 3, 2, Exploration("ddim"), 7, num_envs=2, progress=False)
+    same(run(backend="ray"), run())
+
+
+def test_an_actor_killed_mid_episode_is_replaced_and_its_episode_replayed(policy, tmp_path):
+    run = partial(collect, policy, ENV, 3, 2, Exploration("ddim"), 7, num_envs=2, progress=False)
+    reference = run()
+    envs = KillingVectorEnv(ENV, 2, 2, kill_at_step=30)  # step 6 of row 1's second episode
+    store = EpisodeStore(tmp_path / "eps.hdf5")
+    with_fault = run(store=store, envs=envs)
+    envs.close()
+    assert envs.restarts == [0, 1]
+    same(with_fault, reference)
+    assert sorted(store.keys()) == [(s, a) for s in range(3) for a in range(2)]  # each stored once
