@@ -34,21 +34,21 @@ def local_ray():
     ray.shutdown()
 
 
-class KillingVectorEnv(RayVectorEnv):
-    """Kills the actor of row 1 at a given step, as a lost node would, and waits until it is gone."""
+@pytest.fixture(scope="module")
+def ray_envs():
+    envs = RayVectorEnv(ENV, num_envs=2, attempts=2)  # actors start slowly: both tests share them
+    yield envs
+    envs.close()
 
-    def __init__(self, *args, kill_at_step, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.kill_at_step, self.steps = kill_at_step, 0
 
-    def step(self, actions):
-        self.steps += 1
-        if self.steps == self.kill_at_step:
-            victim = self.actors[1]
-            ray.kill(victim)
-            with pytest.raises(ray.exceptions.RayActorError):
-                ray.get(victim.pid.remote(), timeout=30)
-        return super().step(actions)
+@pytest.fixture(scope="module")
+def run(policy):
+    return partial(collect, policy, ENV, 3, 2, Exploration("ddim"), 7, num_envs=2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def reference(run):
+    return run()  # local worker processes
 
 
 def same(a, b):
@@ -57,18 +57,25 @@ def same(a, b):
         assert np.array_equal(x.actions, y.actions) and np.array_equal(x.observations["obs"], y.observations["obs"])
 
 
-def test_ray_actors_play_the_episodes_local_workers_play(policy):
-    run = partial(collect, policy, ENV, 3, 2, Exploration("ddim"), 7, num_envs=2, progress=False)
-    same(run(backend="ray"), run())
+def test_ray_actors_play_the_episodes_local_workers_play(run, reference, ray_envs):
+    same(run(envs=ray_envs), reference)
 
 
-def test_an_actor_killed_mid_episode_is_replaced_and_its_episode_replayed(policy, tmp_path):
-    run = partial(collect, policy, ENV, 3, 2, Exploration("ddim"), 7, num_envs=2, progress=False)
-    reference = run()
-    envs = KillingVectorEnv(ENV, 2, 2, kill_at_step=30)  # step 6 of row 1's second episode
+def test_an_actor_killed_mid_episode_is_replaced_and_its_episode_replayed(run, reference, ray_envs, tmp_path, monkeypatch):
+    step, steps = ray_envs.step, []
+
+    def step_then_lose_row_1(actions):
+        steps.append(1)
+        if len(steps) == 30:  # step 6 of row 1's second episode: kill its actor, as a lost node would
+            victim = ray_envs.actors[1]
+            ray.kill(victim)
+            with pytest.raises(ray.exceptions.RayActorError):
+                ray.get(victim.pid.remote(), timeout=30)
+        return step(actions)
+
+    monkeypatch.setattr(ray_envs, "step", step_then_lose_row_1)
     store = EpisodeStore(tmp_path / "eps.hdf5")
-    with_fault = run(store=store, envs=envs)
-    envs.close()
-    assert envs.restarts == [0, 1]
-    same(with_fault, reference)
+    restarts = list(ray_envs.restarts)
+    same(run(store=store, envs=ray_envs), reference)
+    assert [b - a for a, b in zip(restarts, ray_envs.restarts)] == [0, 1]
     assert sorted(store.keys()) == [(s, a) for s in range(3) for a in range(2)]  # each stored once
