@@ -158,3 +158,19 @@ def test_status_shows_how_far_a_run_got(tmp_path, capsys):
     assert main(["status", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert "seed 1 round 1 sime" in text and "policy 0/1000 steps, eval 0/50" in text and "not finished" in text
+
+
+@pytest.mark.parametrize(
+    "flags,backend",
+    [
+        ([], {"backend": "local"}),
+        (["--ray"], {"backend": "ray", "address": None}),
+        (["--ray", "auto"], {"backend": "ray", "address": "auto"}),
+        (["--ray", "10.0.0.2:6379"], {"backend": "ray", "address": "10.0.0.2:6379"}),
+    ],
+)
+def test_ray_flag_picks_the_backend_of_collect_eval_and_improve(flags, backend):
+    from sime.cli import _backend
+
+    for argv in (["eval", "p.pt", "reach-v3"], ["collect", "p.pt", "reach-v3", "-o", "e.hdf5"], ["improve"]):
+        assert _backend(build_parser().parse_args(argv + flags)) == backend
