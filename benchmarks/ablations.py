@@ -1,0 +1,194 @@
+"""The paper's selection table, ablation table and five-round curve, on Table I's protocol.
+
+A *variant* changes one thing of a Table I unit (benchmarks/table1.py: same task, seed,
+demos, π0 and evaluation states). Selection and ablation variants run the SIME arm only;
+the rounds variant runs both arms for five rounds. Each variant takes from the Table I unit
+of its task and seed what it cannot change: the demos and π0 with its evaluations, and for
+``rounds5`` the whole of round 0 and 1. So the Table I unit must have run first. A variant
+runs in ``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again;
+finished variants go to ``results/ablations/units/``. ``--report`` writes
+``results/ablations/{selection,ablation}.{txt,json}`` with the paper's Can-20 gains beside
+ours, and ``rounds.png``.
+
+    OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0          # first
+    OMP_NUM_THREADS=1 python benchmarks/ablations.py pick-place-wall-v3 selection_random --seed 0
+    python benchmarks/ablations.py --report
+
+Cost on 2 cores with the MLP denoiser: a selection or ablation variant is one collection,
+one 60k-step training and two evaluations (about 50 min for pick-place-wall); ``rounds5``
+is eight more trainings (about 5 h per seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from table1 import OUT as TABLE1, RUNS as TABLE1_RUNS, per_state, unit_config
+
+from sime.config import ImproveConfig
+from sime.loop import run_improve
+from sime.metrics import bootstrap_means, interval
+from sime.protocol import merge
+
+HERE = Path(__file__).parent
+OUT = HERE / "results" / "ablations"
+RUNS = Path("runs") / "ablations"
+SIGMA = {"kind": "modal", "noise_units": "normalized"}  # Table I's exploration, σ 0.1 annealed
+
+# Variants and the paper's relative gain over π0 for them (Can-20, SIME arm; Tables III-IV).
+SELECTION: dict[str, tuple[dict[str, Any], float]] = {
+    "selection_none": ({"selection": "successes", "early_stop": False}, 0.076),
+    "selection_random": ({"selection": "random", "early_stop": False}, 0.021),
+    "selection_sr": ({}, 0.108),  # Table I's SIME arm itself
+    "selection_sr_iql": ({"intra": "iql"}, 0.116),
+}
+ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
+    "ablation_action": ({"exploration": {"kind": "action", "action_std": 0.05}}, -0.102),
+    "ablation_ddim": ({"exploration": {"kind": "ddim", "eta": 1.0}}, 0.014),
+    "ablation_constant": ({"exploration": {**SIGMA, "noise_scale": 0.1, "schedule": "constant"}}, 0.100),
+    "ablation_reversed": ({"exploration": {**SIGMA, "noise_scale": 0.1, "schedule": "reversed"}}, None),
+    "ablation_sigma0.03": ({"exploration": {**SIGMA, "noise_scale": 0.03, "schedule": "annealed"}}, None),
+    "ablation_sigma0.3": ({"exploration": {**SIGMA, "noise_scale": 0.3, "schedule": "annealed"}}, None),
+    "ablation_sime": ({}, 0.108),  # Table I's SIME arm itself
+}
+ROUNDS = {"rounds5": ({"rounds": 5}, None)}
+VARIANTS = {**SELECTION, **ABLATION, **ROUNDS}
+SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
+
+
+def variant_config(task: str, seed: int, variant: str) -> ImproveConfig:
+    if variant not in VARIANTS:
+        raise SystemExit(f"unknown variant {variant!r}; expected one of {sorted(VARIANTS)}")
+    base = unit_config(task, seed).to_dict()
+    arms = {} if variant in ROUNDS else {"arms": ["sime"]}
+    return ImproveConfig(**merge(base, {**VARIANTS[variant][0], **arms}))
+
+
+def shared_paths(seed: int, variant: str) -> list[str]:
+    """What a variant takes over from its Table I unit."""
+    if variant in ROUNDS:
+        return ["demos.hdf5", f"seed{seed}/round0", f"seed{seed}/round1"]
+    init = f"seed{seed}/round0/init"
+    return ["demos.hdf5", f"{init}/policy.pt", f"{init}/eval.hdf5", f"{init}/eval_in_sample.hdf5"]
+
+
+def run_variant(task: str, seed: int, variant: str) -> Path:
+    if variant in SAME_AS_TABLE1:
+        raise SystemExit(f"{variant} is Table I's SIME arm: run benchmarks/table1.py {task} --seed {seed}")
+    base, run = TABLE1_RUNS / f"{task}_seed{seed}", RUNS / f"{task}_seed{seed}_{variant}"
+    for name in shared_paths(seed, variant):
+        source, target = base / name, run / name
+        if not source.exists():
+            raise SystemExit(f"{source} is missing: run benchmarks/table1.py {task} --seed {seed} first")
+        if not target.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            (shutil.copytree if source.is_dir() else shutil.copy2)(source, target)
+    start = time.time()
+    results = run_improve(variant_config(task, seed, variant), run)
+    out = OUT / "units" / f"{task}_seed{seed}_{variant}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"variant": variant, "wall_s": time.time() - start, "results": results}, indent=2))
+    return out
+
+
+def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """Finished units by (task, variant); the variants equal to Table I's SIME arm come from there."""
+    units: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for path in sorted((OUT / "units").glob("*.json")):
+        unit = json.loads(path.read_text())
+        units.setdefault((unit["results"]["config"]["task"], unit["variant"]), []).append(unit)
+    for path in sorted((TABLE1 / "units").glob("*.json")):
+        unit = json.loads(path.read_text())
+        for variant in SAME_AS_TABLE1:
+            units.setdefault((unit["results"]["config"]["task"], variant), []).append(unit)
+    return units
+
+
+def variant_row(task: str, variant: str, units: list[dict[str, Any]], paper: float | None) -> dict[str, Any]:
+    pi0 = np.stack([per_state(u["results"], "pi0") for u in units])
+    sime = np.stack([per_state(u["results"], "sime") for u in units])
+    boot = bootstrap_means([pi0, sime])
+    gain = (sime.mean() - pi0.mean()) / pi0.mean() if pi0.mean() else None
+    return {
+        "task": task,
+        "variant": variant,
+        "seeds": [int(s) for u in units for s in u["results"]["seeds"]],
+        "pi0": float(pi0.mean()),
+        "sime": float(sime.mean()),
+        "sime_ci": list(interval(boot[:, 1])),
+        "sime_gain": gain,
+        "sime_minus_pi0_ci": list(interval(boot[:, 1] - boot[:, 0])),
+        "selected": [next(iter(u["results"]["seeds"].values()))["rounds"][1]["sime"]["selected"] for u in units],
+        "paper_gain_can20": paper,
+    }
+
+
+def report() -> None:
+    units = load_units()
+    for table, variants in (("selection", SELECTION), ("ablation", ABLATION)):
+        rows = [
+            variant_row(task, variant, units[(task, variant)], variants[variant][1])
+            for task, variant in sorted(units)
+            if variant in variants
+        ]
+        (OUT / f"{table}.json").write_text(json.dumps(rows, indent=2))
+        lines = [
+            f"{table} table, SIME arm pi1' on held-out states (95% bootstrap CI over seeds and states); paper: Can-20",
+            f"{'task':<20}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}",
+        ]
+        for r in rows:
+            gain = f"{r['sime_gain'] * 100:+.1f}%" if r["sime_gain"] is not None else "-"
+            paper = f"{r['paper_gain_can20'] * 100:+.1f}%" if r["paper_gain_can20"] is not None else "-"
+            cell = f"{r['sime']:.3f} [{r['sime_ci'][0]:.3f},{r['sime_ci'][1]:.3f}]"
+            lines.append(
+                f"{r['task']:<20}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}"
+            )
+        (OUT / f"{table}.txt").write_text("\n".join(lines) + "\n")
+        print("\n".join(lines))
+    rounds = {key: value for key, value in units.items() if key[1] in ROUNDS}
+    if rounds:
+        plot_rounds(rounds)
+
+
+def plot_rounds(units: dict[tuple[str, str], list[dict[str, Any]]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for (task, _), runs in units.items():
+        for arm, color in (("baseline", "tab:blue"), ("sime", "tab:orange")):
+            curves = []
+            for unit in runs:
+                seed = next(iter(unit["results"]["seeds"].values()))
+                rounds = seed["rounds"]
+                curves.append([rounds[0]["init"]["eval"]["success_rate"]] + [r[arm]["eval"]["success_rate"] for r in rounds[1:]])
+            curves = np.array(curves)
+            ax.plot(curves.mean(0), "o-", color=color, label=f"{task} {arm} ({len(runs)} seed(s))")
+    ax.set_xlabel("round (0 = π0)")
+    ax.set_ylabel("held-out success")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(OUT / "rounds.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("task", nargs="?")
+    parser.add_argument("variant", nargs="?", help=f"one of {sorted(VARIANTS)}")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--report", action="store_true")
+    args = parser.parse_args()
+    if args.task and args.variant:
+        print(f"wrote {run_variant(args.task, args.seed, args.variant)}", flush=True)
+    elif not args.report:
+        parser.error("give a task and a variant, or --report")
+    report()
