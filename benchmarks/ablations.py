@@ -29,7 +29,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from table1 import OUT as TABLE1, RUNS as TABLE1_RUNS, per_state, unit_config
+from table1 import OUT as TABLE1
+from table1 import RUNS as TABLE1_RUNS
+from table1 import per_state, unit_config
 
 from sime.config import ImproveConfig
 from sime.loop import run_improve
