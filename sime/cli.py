@@ -116,7 +116,16 @@ def cmd_demos(args: argparse.Namespace) -> None:
     from sime.envs import canonical_task
     from sime.envs.demos import write_demos
 
-    path = write_demos(canonical_task(args.task), args.count, args.out, args.seed, strategies=args.strategies)
+    cameras = tuple(c for c in args.cameras.split(",") if c)
+    path = write_demos(
+        canonical_task(args.task),
+        args.count,
+        args.out,
+        args.seed,
+        strategies=args.strategies,
+        cameras=cameras,
+        image_size=args.image_size,
+    )
     print(f"wrote {args.count} {args.task} demonstrations to {path}")
 
 
@@ -312,6 +321,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=typing.get_args(DemoStrategies),
         help=field_docs(ImproveConfig)["demo_strategies"],
     )
+    p.add_argument(
+        "--cameras",
+        default="",
+        help="comma-separated cameras to record as <camera>_image (robosuite: agentview,robot0_eye_in_hand; "
+        "Meta-World: corner,topview,gripperPOV,...)",
+    )
+    p.add_argument("--image-size", type=int, default=84, help="camera image height and width (default: %(default)s)")
     p.set_defaults(func=cmd_demos)
 
     p = sub.add_parser("train", help="train a diffusion policy on a robomimic HDF5 file")

@@ -115,10 +115,18 @@ def _demo_names(f: h5py.File, filter_key: str | None, path: Path) -> list[str]:
     return sorted(names, key=lambda n: int(_DEMO.match(n).group(1)) if _DEMO.match(n) else -1)
 
 
+def _image_layout(value: np.ndarray) -> dict[str, Any]:
+    """Images (uint8, (T, H, W, C)) are stored gzip-compressed, one chunk per frame, so that
+    a training window reads only its frames; other observations are stored as they are."""
+    if value.dtype != np.uint8 or value.ndim != 4 or len(value) == 0:
+        return {}
+    return {"compression": "gzip", "compression_opts": 4, "chunks": (1, *value.shape[1:])}
+
+
 def _write_episode(group: h5py.Group, ep: Episode) -> None:
     obs = group.create_group("obs", track_order=True)
     for key, value in ep.observations.items():
-        obs.create_dataset(key, data=value)
+        obs.create_dataset(key, data=value, **_image_layout(value))
     group.create_dataset("actions", data=ep.actions)
     group.create_dataset("rewards", data=ep.rewards)
     dones = np.zeros(len(ep), np.int64)

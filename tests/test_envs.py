@@ -171,3 +171,41 @@ def test_unknown_tasks_are_named():
         MetaWorldEnv("pick-v3")
     with pytest.raises(ValueError, match="no scripted expert for 'Transport'"):
         make_expert("Transport")
+
+
+def test_cameras_render_the_right_way_up_and_restore_exactly():
+    lift = MultiAttemptWrapper(gym.make("sime/Lift-v0", cameras=("agentview",), image_size=32), attempts=2)
+    first, _ = lift.reset(seed=3)
+    image = first["agentview_image"]
+    assert image.shape == (32, 32, 3) and image.dtype == np.uint8
+    assert lift.observation_space["agentview_image"].dtype == np.uint8
+    assert image[-8:].mean() > image[:8].mean() + 40  # the bright table fills the bottom, the robot the top
+    lift.step(lift.action_space.sample())
+    again, info = lift.reset()  # the wrapper compares every key, images included, bit for bit
+    assert info["attempt"] == 1 and np.array_equal(again["agentview_image"], image)
+    lift.close()
+    wall = MultiAttemptWrapper(make_env("pick-place-wall-v3", cameras=("corner", "gripperPOV"), image_size=32), attempts=2)
+    first, _ = wall.reset(seed=3)
+    assert set(first) == {"obs", "corner_image", "gripperPOV_image"} and first["obs"].shape == (39,)
+    wall.step(np.zeros(4, np.float32))
+    again, _ = wall.reset()
+    assert all(np.array_equal(first[k], again[k]) for k in first)
+    wall.close()
+    with pytest.raises(ValueError, match="unknown Meta-World cameras"):
+        make_env("reach-v3", cameras=("agentview",))
+
+
+def test_image_demos_are_stored_compressed_per_frame_and_read_back(tmp_path):
+    import h5py
+
+    path = write_demos("Lift", 1, tmp_path / "lift_images.hdf5", seed=1, progress=False, cameras=("agentview",), image_size=32)
+    with h5py.File(path) as f:
+        images = f["data/demo_0/obs/agentview_image"]
+        assert images.dtype == np.uint8 and images.compression == "gzip" and images.chunks == (1, 32, 32, 3)
+        assert read_env_args(path)["env_kwargs"]["camera_names"] == ["agentview"]
+    (demo,) = read_hdf5(path)
+    assert demo.success and demo.observations["agentview_image"].shape == (len(demo), 32, 32, 3)
+    env = RobomimicEnv("Lift", cameras=("agentview",), image_size=32)
+    restored, _ = env.reset_to({"states": demo.states[0], "model": demo.metadata["model_file"]})
+    assert np.array_equal(restored["agentview_image"], demo.observations["agentview_image"][0])
+    env.close()

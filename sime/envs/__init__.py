@@ -12,10 +12,17 @@ Importing this module registers gymnasium ids (the simulators themselves load on
 from __future__ import annotations
 
 import difflib
+import os
+import sys
 from collections.abc import Callable
 from functools import partial
 
 import gymnasium as gym
+
+# Camera observations render offscreen, and mujoco fixes its GL backend when it is first
+# imported (by either simulator), so the headless default is chosen here, before both.
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 from sime.envs.metaworld import MAX_EPISODE_STEPS, MetaWorldEnv, task_names
 from sime.envs.robomimic import TASKS, RobomimicEnv, low_dim_keys

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,8 @@ def record_expert_episode(env: gym.Env, expert, seed: int, rng: np.random.Genera
     while True:
         if isinstance(sim, RobomimicEnv):
             states.append(sim.get_state()["states"])
-        action = expert(obs)
+        # Meta-World's experts read the state vector, which camera envs put under "obs".
+        action = expert(obs["obs"] if isinstance(obs, dict) and "obs" in obs else obs)
         observations.append(as_obs_dict(obs))
         obs, reward, terminated, truncated, info = env.step(action)
         actions.append(action)
@@ -68,6 +70,8 @@ def collect_demos(
     max_tries: int | None = None,
     nuisance: bool = False,
     strategies: str = "by_state",
+    cameras: Sequence[str] = (),
+    image_size: int = 84,
 ) -> list[Episode]:
     """``count`` successful expert demonstrations of ``task``, from initial states seeded by ``seed``.
 
@@ -76,12 +80,13 @@ def collect_demos(
     except near a boundary, as with human demonstrators. ``"in_turn"``: the strategies take
     turns, each an equal share (±1) whatever the state. Each demonstration records its
     strategy in its metadata (``"strategy"``); ``nuisance`` adds random speed and pauses.
+    ``cameras`` records each camera's ``<camera>_image`` beside the state (the envs' ``cameras=``).
     """
     if count < 1:
         raise ValueError(f"count must be positive, got {count}")
     if strategies not in DEMO_STRATEGIES:
         raise ValueError(f"strategies must be one of {DEMO_STRATEGIES}, got {strategies!r}")
-    env = make_env(task)
+    env = make_env(task, **_camera_kwargs(cameras, image_size))
     if strategies == "by_state":
         experts = [make_expert(task, nuisance=nuisance, by_state=True)]
     else:
@@ -103,16 +108,23 @@ def collect_demos(
     return demos
 
 
-def env_args_for(task: str) -> dict[str, Any]:
-    """robomimic's ``env_args`` for a task (sime adds ``sime_task``)."""
+def _camera_kwargs(cameras: Sequence[str], image_size: int) -> dict[str, Any]:
+    return {"cameras": tuple(cameras), "image_size": image_size} if cameras else {}
+
+
+def env_args_for(task: str, cameras: Sequence[str] = (), image_size: int = 84) -> dict[str, Any]:
+    """robomimic's ``env_args`` for a task, with its camera settings (sime adds ``sime_task``)."""
     from sime.envs import env_id
 
     spec = gym.spec(env_id(task))
+    env_kwargs: dict[str, Any] = {}
+    if cameras:  # robomimic's own names for the camera settings
+        env_kwargs = {"camera_names": list(cameras), "camera_heights": image_size, "camera_widths": image_size}
     if spec.entry_point.endswith("RobomimicEnv"):
         from sime.envs.robomimic import TASKS
 
-        return {"env_name": TASKS[task].env_name, "type": 1, "env_kwargs": {}, "sime_task": task}
-    return {"env_name": task, "type": "metaworld", "env_kwargs": {}, "sime_task": task}
+        return {"env_name": TASKS[task].env_name, "type": 1, "env_kwargs": env_kwargs, "sime_task": task}
+    return {"env_name": task, "type": "metaworld", "env_kwargs": env_kwargs, "sime_task": task}
 
 
 def task_from_env_args(env_args: dict[str, Any]) -> str | None:
@@ -128,8 +140,16 @@ def task_from_env_args(env_args: dict[str, Any]) -> str | None:
 
 
 def write_demos(
-    task: str, count: int, path: str | os.PathLike, seed: int = 0, progress: bool = True, strategies: str = "by_state"
+    task: str,
+    count: int,
+    path: str | os.PathLike,
+    seed: int = 0,
+    progress: bool = True,
+    strategies: str = "by_state",
+    cameras: Sequence[str] = (),
+    image_size: int = 84,
 ) -> Path:
-    """Collect and write ``count`` demonstrations to a robomimic-format HDF5 file (see :func:`collect_demos`)."""
-    demos = collect_demos(task, count, seed, progress, strategies=strategies)
-    return write_hdf5(path, demos, env_args=env_args_for(task))
+    """Collect and write ``count`` demonstrations to a robomimic-format HDF5 file (see
+    :func:`collect_demos`); camera images are stored compressed, one chunk per frame."""
+    demos = collect_demos(task, count, seed, progress, strategies=strategies, cameras=cameras, image_size=image_size)
+    return write_hdf5(path, demos, env_args=env_args_for(task, cameras, image_size))

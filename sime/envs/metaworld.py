@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 MAX_EPISODE_STEPS = 500
+# Meta-World's corner cameras look at the table upside down; these are turned the right way up.
+INVERTED_CAMERAS = ("corner", "corner2", "corner3", "corner4")
 
 
 def task_names() -> list[str]:
@@ -31,11 +34,26 @@ class MetaWorldEnv(gym.Env):
         task: a Meta-World v3 task name (see :func:`task_names`).
         terminate_on_success: end the episode at the first success.
         seed: seeds the placement generator.
+        cameras: Meta-World cameras (``corner``, ``topview``, ``behindGripper``, ``gripperPOV``,
+            ...) to render; the observation then is a dict of the state vector under ``obs``
+            and one ``<camera>_image`` (uint8 HWC, the right way up) per camera, rendered
+            offscreen (``MUJOCO_GL=egl`` on a Linux machine without a display, unless set) without multisampling, shadows or reflections.
+        image_size: height and width of each camera image.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(self, task: str = "pick-place-v3", terminate_on_success: bool = False, seed: int | None = None):
+    def __init__(
+        self,
+        task: str = "pick-place-v3",
+        terminate_on_success: bool = False,
+        seed: int | None = None,
+        cameras: Sequence[str] = (),
+        image_size: int = 84,
+    ):
+        cameras = (cameras,) if isinstance(cameras, str) else tuple(cameras)
+        if not isinstance(image_size, int) or image_size < 8:
+            raise ValueError(f"image_size must be an int >= 8, got {image_size!r}")
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
 
         key = f"{task}-goal-observable"
@@ -47,7 +65,14 @@ class MetaWorldEnv(gym.Env):
         self._mw.seeded_rand_vec = True  # draw placements from the env's own seeded generator
         self._mw._freeze_rand_vec = False
         # Unbounded: Meta-World's own bounds are degenerate in places and clip its observations anyway.
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, self._mw.observation_space.shape, np.float32)
+        state_space = gym.spaces.Box(-np.inf, np.inf, self._mw.observation_space.shape, np.float32)
+        self.cameras, self._renderer = cameras, None
+        if cameras:
+            self._renderer = _Cameras(self._mw.model, self._mw.data, image_size, cameras)
+            images = {f"{c}_image": gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in cameras}
+            self.observation_space = gym.spaces.Dict({"obs": state_space, **images})
+        else:
+            self.observation_space = state_space
         self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
         self._succeeded = False
 
@@ -58,7 +83,7 @@ class MetaWorldEnv(gym.Env):
         self._mw._freeze_rand_vec = False
         obs, _ = self._mw.reset()
         self._succeeded = False
-        return obs.astype(np.float32), {"success": False}
+        return self._observe(obs), {"success": False}
 
     def step(self, action: np.ndarray):
         action = np.asarray(action, dtype=np.float32)
@@ -70,7 +95,7 @@ class MetaWorldEnv(gym.Env):
         self._succeeded |= bool(info["success"])
         terminated = self._succeeded and self.terminate_on_success
         truncated = self._mw.curr_path_length >= self._mw.max_path_length
-        return obs.astype(np.float32), float(reward), terminated, truncated, dict(info, success=self._succeeded)
+        return self._observe(obs), float(reward), terminated, truncated, dict(info, success=self._succeeded)
 
     def get_state(self) -> dict[str, np.ndarray]:
         """The task vector of the current episode's initial state."""
@@ -87,7 +112,50 @@ class MetaWorldEnv(gym.Env):
         finally:
             self._mw._freeze_rand_vec = False
         self._succeeded = False
-        return obs.astype(np.float32), {"success": False}
+        return self._observe(obs), {"success": False}
+
+    def _observe(self, state: np.ndarray):
+        state = state.astype(np.float32)
+        if not self.cameras:
+            return state
+        import mujoco
+
+        # Meta-World's reset leaves body poses of the previous scene in data until the next
+        # step; forward kinematics puts the rendered scene where the state says it is.
+        mujoco.mj_forward(self._mw.model, self._mw.data)
+        images = {}
+        for camera in self.cameras:
+            image = self._renderer.render(camera)
+            images[f"{camera}_image"] = np.ascontiguousarray(image[::-1, ::-1] if camera in INVERTED_CAMERAS else image)
+        return {"obs": state, **images}
 
     def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()  # now, while the GL library is loaded, not at interpreter exit
+            self._renderer = None
         self._mw.close()
+
+
+class _Cameras:
+    """Offscreen renders of named cameras. Gymnasium's viewer picks its GL backend from
+    ``MUJOCO_GL`` when it is made, whatever mujoco chose when it was first imported."""
+
+    def __init__(self, model, data, size: int, cameras: Sequence[str]):
+        import mujoco
+        from gymnasium.envs.mujoco.mujoco_rendering import OffScreenViewer
+
+        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
+        unknown = [c for c in cameras if c not in names]
+        if unknown:
+            raise ValueError(f"unknown Meta-World cameras {unknown}; the scene has {names}")
+        self.ids = {c: names.index(c) for c in cameras}
+        model.vis.quality.offsamples = 0  # before the offscreen buffer is made
+        self.viewer = OffScreenViewer(model, data, size, size)
+        self.viewer.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        self.viewer.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+
+    def render(self, camera: str) -> np.ndarray:
+        return self.viewer.render("rgb_array", camera_id=self.ids[camera])
+
+    def close(self) -> None:
+        self.viewer.close()

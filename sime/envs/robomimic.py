@@ -1,7 +1,8 @@
 """RoboMimic tasks (robosuite 1.5) as gymnasium envs with exact state restore.
 
 Observations are robomimic's low-dimensional keys in robomimic's order, so that a policy
-trained on a real robomimic HDF5 file runs here unchanged. ``get_state()`` returns
+trained on a real robomimic HDF5 file runs here unchanged, plus, with ``cameras=``, one
+``<camera>_image`` key per camera (uint8 HWC, the right way up, as robomimic stores them). ``get_state()`` returns
 robomimic's state dict (``model`` XML + flattened ``states``) and ``reset_to(state)``
 restores it, also into a fresh instance.
 """
@@ -44,6 +45,23 @@ def low_dim_keys(task: str) -> tuple[str, ...]:
     return tuple(f"robot{r}_{k}" for r in range(robots) for k in ROBOT_KEYS) + ("object",)
 
 
+def image_key(camera: str) -> str:
+    """robomimic's observation key of a camera: ``agentview`` -> ``agentview_image``."""
+    return f"{camera}_image"
+
+
+def fast_rendering(sim) -> None:
+    """No multisampling, shadows or reflections: about 4x faster offscreen frames on a CPU
+    renderer (llvmpipe), at 84 px hardly visible."""
+    import mujoco
+
+    sim.model.vis.quality.offsamples = 0
+    context = getattr(sim, "_render_context_offscreen", None)
+    if context is not None:
+        context.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+
+
 def _quiet_robosuite() -> None:
     # robosuite warns about optional extras on every import; keep only real errors.
     for name in ("robosuite_logs", "robosuite"):
@@ -60,7 +78,10 @@ class RobomimicEnv(gym.Env):
     Args:
         task: one of ``Lift``, ``Can``, ``Square``, ``Transport``, ``ToolHang``.
         terminate_on_success: end the episode at the first success.
-        obs_keys: the observation keys (default: robomimic's low-dim keys).
+        obs_keys: the observation keys (default: robomimic's low-dim keys, then the cameras').
+        cameras: robosuite cameras to render into ``<camera>_image`` keys (``agentview``,
+            ``robot0_eye_in_hand``); rendering runs offscreen (``MUJOCO_GL=egl`` without a display, unless set).
+        image_size: height and width of each camera image.
         seed: seeds robosuite's generator (placements and initial joint noise).
         suite_kwargs: passed to ``robosuite.make`` (e.g. ``control_freq``).
 
@@ -78,10 +99,16 @@ class RobomimicEnv(gym.Env):
         terminate_on_success: bool = False,
         obs_keys: Sequence[str] | None = None,
         seed: int | None = None,
+        cameras: Sequence[str] = (),
+        image_size: int = 84,
         **suite_kwargs: Any,
     ):
         if task not in TASKS:
             raise ValueError(f"unknown RoboMimic task {task!r}; expected one of {sorted(TASKS)}")
+        if isinstance(cameras, str):
+            cameras = (cameras,)
+        if not isinstance(image_size, int) or image_size < 8:
+            raise ValueError(f"image_size must be an int >= 8, got {image_size!r}")
         _quiet_robosuite()
         import robosuite
         from robosuite.controllers import load_composite_controller_config
@@ -89,14 +116,19 @@ class RobomimicEnv(gym.Env):
         self.task = task
         self.spec_ = TASKS[task]
         self.terminate_on_success = terminate_on_success
-        self.obs_keys = tuple(obs_keys or low_dim_keys(task))
+        self.cameras = tuple(cameras)
+        self.obs_keys = tuple(obs_keys or low_dim_keys(task) + tuple(image_key(c) for c in self.cameras))
+        camera_kwargs = (
+            dict(camera_names=list(self.cameras), camera_heights=image_size, camera_widths=image_size) if cameras else {}
+        )
         kwargs = dict(
             env_name=self.spec_.env_name,
             robots=list(self.spec_.robots),
             controller_configs=load_composite_controller_config(robot="Panda"),
             has_renderer=False,
-            has_offscreen_renderer=False,
-            use_camera_obs=False,
+            has_offscreen_renderer=bool(cameras),
+            use_camera_obs=bool(cameras),
+            **camera_kwargs,
             use_object_obs=True,
             reward_shaping=False,
             control_freq=20,
@@ -111,14 +143,12 @@ class RobomimicEnv(gym.Env):
         # Compile the model once from its own XML, as any instance restoring our states will:
         # the XML rounds floats, and only then do a restore and the original simulate alike.
         self._model_xml = self.suite.sim.model.get_xml()
-        self.suite.reset_from_xml_string(self.suite.edit_model_xml(self._model_xml))
+        self._rebuild(self._model_xml)
         raw = self._observe()
         missing = [k for k in self.obs_keys if k not in raw]
         if missing:
             raise ValueError(f"{task} has no observation keys {missing}; it has {sorted(raw)}")
-        self.observation_space = gym.spaces.Dict(
-            [(k, gym.spaces.Box(-np.inf, np.inf, raw[k].shape, np.float32)) for k in self.obs_keys]
-        )
+        self.observation_space = gym.spaces.Dict([(k, self._space(k, raw[k].shape)) for k in self.obs_keys])
         low, high = self.suite.action_spec
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         self._succeeded = False
@@ -157,7 +187,7 @@ class RobomimicEnv(gym.Env):
         model = state.get("model")
         if model is not None and model != self._model_xml:
             # Another model (e.g. a different Lift cube size): rebuild it, as robomimic does.
-            self.suite.reset_from_xml_string(self.suite.edit_model_xml(model))
+            self._rebuild(model)
             self._model_xml = model
         else:
             self.suite.reset()
@@ -171,6 +201,19 @@ class RobomimicEnv(gym.Env):
         return self._fresh_observation(), self._info()
 
     # --- helpers ---------------------------------------------------------------------------
+    def _rebuild(self, xml: str) -> None:
+        self.suite.reset_from_xml_string(self.suite.edit_model_xml(xml))
+        if self.cameras:  # a rebuilt model and render context start from the slow defaults
+            fast_rendering(self.suite.sim)
+
+    def _is_image(self, key: str) -> bool:
+        return key in {image_key(c) for c in self.cameras}
+
+    def _space(self, key: str, shape: tuple[int, ...]) -> gym.spaces.Box:
+        if self._is_image(key):
+            return gym.spaces.Box(0, 255, shape, np.uint8)
+        return gym.spaces.Box(-np.inf, np.inf, shape, np.float32)
+
     def _fresh_observation(self) -> dict[str, np.ndarray]:
         # Observables keep sampling timers, and after a reset relative fields lag one update:
         # restart the timers and force two updates so that reset and restore read the same.
@@ -186,7 +229,12 @@ class RobomimicEnv(gym.Env):
         return {k: v for k, v in raw.items() if v is not None}
 
     def _select(self, raw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {k: np.asarray(raw["object-state" if k == "object" else k], dtype=np.float32) for k in self.obs_keys}
+        return {k: self._convert(k, raw["object-state" if k == "object" else k]) for k in self.obs_keys}
+
+    def _convert(self, key: str, value: np.ndarray) -> np.ndarray:
+        if self._is_image(key):  # OpenGL's rows run bottom-up; robomimic stores them top-down
+            return np.ascontiguousarray(value[::-1], dtype=np.uint8)
+        return np.asarray(value, dtype=np.float32)
 
     def _info(self) -> dict[str, Any]:
         return {"success": self._succeeded}
