@@ -73,9 +73,9 @@ def main() -> None:
     for batch in (1, 8):
         obs = encoder_batch(batch, args.size)
         with torch.inference_mode():
-            inference[f"batch{batch}_fp32_ms"] = ms_per_call(lambda: encoder(obs), 10)
+            inference[f"batch{batch}_fp32_ms"] = ms_per_call(lambda obs=obs: encoder(obs), 10)
             with torch.autocast("cpu", dtype=torch.bfloat16):
-                inference[f"batch{batch}_bf16_ms"] = ms_per_call(lambda: encoder(obs), 10)
+                inference[f"batch{batch}_bf16_ms"] = ms_per_call(lambda obs=obs: encoder(obs), 10)
     record["encoder_inference"] = inference
     train = encoder.train()
     optimizer = torch.optim.AdamW(train.parameters(), lr=1e-4)
