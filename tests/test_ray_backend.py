@@ -1,6 +1,7 @@
 """Rollouts on Ray actors (real Ray, real Meta-World): the same episodes as the local workers,
 and an actor killed in the middle of an episode costs nothing but the replay."""
 
+import time
 from functools import partial
 
 import numpy as np
@@ -51,6 +52,18 @@ def reference(run):
     return run()  # local worker processes
 
 
+def wait_until_dead(actor, timeout_s=60.0):
+    """ray.kill is asynchronous: calls made just after it may still be served."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            ray.get(actor.pid.remote(), timeout=10)
+        except ray.exceptions.RayActorError:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"the actor still answers {timeout_s} s after ray.kill")
+
+
 def same(a, b):
     assert [e.key for e in a] == [e.key for e in b]
     for x, y in zip(a, b):
@@ -69,8 +82,7 @@ def test_an_actor_killed_mid_episode_is_replaced_and_its_episode_replayed(run, r
         if len(steps) == 30:  # step 6 of row 1's second episode: kill its actor, as a lost node would
             victim = ray_envs.actors[1]
             ray.kill(victim)
-            with pytest.raises(ray.exceptions.RayActorError):
-                ray.get(victim.pid.remote(), timeout=30)
+            wait_until_dead(victim)
         return step(actions)
 
     monkeypatch.setattr(ray_envs, "step", step_then_lose_row_1)
