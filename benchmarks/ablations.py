@@ -23,12 +23,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from studies import copy_missing
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
 from table1 import per_state, unit_config
@@ -84,13 +84,7 @@ def run_variant(task: str, seed: int, variant: str) -> Path:
     if variant in SAME_AS_TABLE1:
         raise SystemExit(f"{variant} is Table I's SIME arm: run benchmarks/table1.py {task} --seed {seed}")
     base, run = TABLE1_RUNS / f"{task}_seed{seed}", RUNS / f"{task}_seed{seed}_{variant}"
-    for name in shared_paths(seed, variant):
-        source, target = base / name, run / name
-        if not source.exists():
-            raise SystemExit(f"{source} is missing: run benchmarks/table1.py {task} --seed {seed} first")
-        if not target.exists():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            (shutil.copytree if source.is_dir() else shutil.copy2)(source, target)
+    copy_missing(base, run, shared_paths(seed, variant), f"run benchmarks/table1.py {task} --seed {seed} first")
     start = time.time()
     results = run_improve(variant_config(task, seed, variant), run)
     out = OUT / "units" / f"{task}_seed{seed}_{variant}.json"

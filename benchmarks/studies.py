@@ -51,12 +51,12 @@ def shared_paths(config: ImproveConfig, study: str) -> list[str]:
     return paths
 
 
-def seed_from_base(run: Path, paths: list[str]) -> None:
-    """Copy what the variant shares with the base run, unless the variant already has it."""
+def copy_missing(base: Path, run: Path, paths: list[str], hint: str) -> None:
+    """Copy what a variant run shares with ``base`` (files or folders), unless it has them already."""
     for name in paths:
-        source, target = BASE / name, run / name
+        source, target = base / name, run / name
         if not source.exists():
-            raise FileNotFoundError(f"{source} is missing: run benchmarks/first_result.py Lift first")
+            raise FileNotFoundError(f"{source} is missing: {hint}")
         if not target.exists():
             target.parent.mkdir(parents=True, exist_ok=True)
             (shutil.copytree if source.is_dir() else shutil.copy2)(source, target)
@@ -69,7 +69,7 @@ def run_variants(study: str, variants: dict) -> list[Path]:
         arms = {} if study == "rounds" else {"arms": ["sime"]}
         config = ImproveConfig(**{**base, **overrides, **arms})
         run = Path("runs") / f"studies_lift_{name}"
-        seed_from_base(run, shared_paths(config, study))
+        copy_missing(BASE, run, shared_paths(config, study), "run benchmarks/first_result.py Lift first")
         run_improve(config, run)
         write_report(run)
         (OUT / run.name).mkdir(parents=True, exist_ok=True)

@@ -6,12 +6,10 @@ from functools import partial
 
 import numpy as np
 import pytest
-import torch
 
 ray = pytest.importorskip("ray")
 pytest.importorskip("metaworld")
 
-from sime import DiffusionPolicy  # noqa: E402
 from sime.envs import make_env  # noqa: E402
 from sime.ray_backend import RayVectorEnv  # noqa: E402
 from sime.rollout import Exploration, collect  # noqa: E402
@@ -21,11 +19,8 @@ ENV = partial(make_env, "reach-v3", max_episode_steps=24)
 
 
 @pytest.fixture(scope="module")
-def policy():
-    torch.manual_seed(0)
-    p = DiffusionPolicy(obs_dim=39, action_dim=4, down_dims=(16, 32), step_embed_dim=16, horizon=8, n_action_steps=4)
-    p.fit_normalizers(torch.randn(200, 39), torch.rand(200, 4) * 2 - 1)
-    return p.eval()
+def policy(reach_policy):
+    return reach_policy
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -10,7 +10,7 @@ import torch
 
 pytest.importorskip("metaworld")
 
-from sime import DiffusionPolicy, ExplorationSampler  # noqa: E402
+from sime import ExplorationSampler  # noqa: E402
 from sime.config import ImproveConfig  # noqa: E402
 from sime.envs import make_env  # noqa: E402
 from sime.loop import run_improve  # noqa: E402
@@ -23,11 +23,8 @@ ENV = partial(make_env, "reach-v3", max_episode_steps=24)
 
 
 @pytest.fixture(scope="module")
-def policy():
-    torch.manual_seed(0)
-    p = DiffusionPolicy(obs_dim=39, action_dim=4, down_dims=(16, 32), step_embed_dim=16, horizon=8, n_action_steps=4)
-    p.fit_normalizers(torch.randn(200, 39), torch.rand(200, 4) * 2 - 1)
-    return p.eval()
+def policy(reach_policy):
+    return reach_policy
 
 
 def test_collect_tags_attempts_and_resumes(policy, tmp_path):
