@@ -96,6 +96,7 @@ class RayVectorEnv(gym.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.metadata = {"autoreset_mode": gym.vector.AutoresetMode.DISABLED}
         self.restarts = [0] * num_envs
+        self._pending: list[tuple[str, Any]] | None = None  # set_attr values, sent with the next reset
         self._obs = create_empty_array(self.single_observation_space, num_envs)
 
     def _new_actor(self):
@@ -117,7 +118,7 @@ class RayVectorEnv(gym.vector.VectorEnv):
         options = dict(options or {})
         mask = options.pop("reset_mask", np.ones(self.num_envs, bool))
         seeds = seed if isinstance(seed, (list, tuple)) else [seed] * self.num_envs
-        pending, self._pending = getattr(self, "_pending", None), None
+        pending, self._pending = self._pending, None
         rows = list(np.flatnonzero(mask))
         for _ in range(MAX_RESTARTS + 1):
             calls = {}

@@ -221,7 +221,7 @@ class _BatchRunner:
         self.trace: list[list] = [[] for _ in range(n)]
         self.outcomes: dict[int, dict[int, bool]] = {}  # per state: attempt -> success, stored or finished
         self.held: dict[int, dict[int, Episode]] = {}  # finished, waiting for the attempts before them
-        self.stopped: dict[int, int] = {}  # state -> attempts kept when early stopping ended it
+        self.stopped: set[int] = set()  # states early stopping has ended
         for ep in previous:
             self.outcomes.setdefault(ep.initial_state_id, {})[ep.attempt] = ep.success
         self.skipped = 0
@@ -288,9 +288,9 @@ class _BatchRunner:
             return []  # begun before early stopping ended its state
         self.outcomes.setdefault(state, {})[attempt] = episode.success
         self.held.setdefault(state, {})[attempt] = episode
-        keep = self._stop_point(state)
+        keep = _stop_point(self.outcomes[state], self.attempts, self.stop_state)
         if keep is not None:
-            self.stopped[state] = keep
+            self.stopped.add(state)
         ready = [a for a in sorted(self.held[state]) if a < (keep if keep is not None else self._first_missing(state))]
         released = self._release([self.held[state].pop(a) for a in ready])
         if keep is not None:
@@ -307,17 +307,6 @@ class _BatchRunner:
     def _first_missing(self, state: int) -> int:
         known = self.outcomes.get(state, {})
         return next(a for a in range(self.attempts + 1) if a not in known)
-
-    def _stop_point(self, state: int) -> int | None:
-        """How many attempts early stopping keeps of ``state``, once its known prefix decides it."""
-        known, wins = self.outcomes[state], 0
-        for played in range(1, self.attempts + 1):
-            if played - 1 not in known:
-                return None
-            wins += known[played - 1]
-            if self.stop_state(wins, played):
-                return played if played < self.attempts else None
-        return None
 
     def _next_job(self, i: int) -> tuple[int, int] | None:
         while self.queues[i]:
@@ -359,14 +348,20 @@ def _state_done(state: int, attempts: int, done: set, previous: list[Episode], s
     if stop_state is None:
         return False
     outcomes = {ep.attempt: ep.success for ep in previous if ep.initial_state_id == state}
+    return _stop_point(outcomes, attempts, stop_state) is not None
+
+
+def _stop_point(outcomes: dict[int, bool], attempts: int, stop_state) -> int | None:
+    """How many attempts early stopping keeps, once the known prefix of ``outcomes``
+    (attempt -> success) meets ``stop_state``; None while it has not."""
     wins = 0
     for played in range(1, attempts + 1):
         if played - 1 not in outcomes:
-            return False
+            return None
         wins += outcomes[played - 1]
         if stop_state(wins, played):
-            return True
-    return False
+            return played
+    return None
 
 
 def _slot(obs: Any, i: int) -> dict[str, np.ndarray]:

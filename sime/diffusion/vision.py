@@ -74,7 +74,7 @@ class ImageEncoder(nn.Module):
     ``state`` (B, To, state_dim), already normalized; returns (B, To · (64 · cameras + state_dim)).
     Images are scaled to [0, 1] and normalized with ImageNet's mean and std, with no crop
     augmentation, as in the released code. ``slices()`` names each part of z, for
-    per-modality σ (:meth:`sime.exploration.ExplorationSampler.scales_by_slice`).
+    per-modality σ (:func:`sime.exploration.scales_by_slice`).
 
     Example:
         >>> encoder = ImageEncoder(["agentview_image"], state_dim=9, n_obs_steps=1)

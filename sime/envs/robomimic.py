@@ -117,6 +117,7 @@ class RobomimicEnv(gym.Env):
         self.spec_ = TASKS[task]
         self.terminate_on_success = terminate_on_success
         self.cameras = tuple(cameras)
+        self._image_keys = frozenset(image_key(c) for c in self.cameras)
         self.obs_keys = tuple(obs_keys or low_dim_keys(task) + tuple(image_key(c) for c in self.cameras))
         camera_kwargs = (
             dict(camera_names=list(self.cameras), camera_heights=image_size, camera_widths=image_size) if cameras else {}
@@ -206,11 +207,8 @@ class RobomimicEnv(gym.Env):
         if self.cameras:  # a rebuilt model and render context start from the slow defaults
             fast_rendering(self.suite.sim)
 
-    def _is_image(self, key: str) -> bool:
-        return key in {image_key(c) for c in self.cameras}
-
     def _space(self, key: str, shape: tuple[int, ...]) -> gym.spaces.Box:
-        if self._is_image(key):
+        if key in self._image_keys:
             return gym.spaces.Box(0, 255, shape, np.uint8)
         return gym.spaces.Box(-np.inf, np.inf, shape, np.float32)
 
@@ -232,7 +230,7 @@ class RobomimicEnv(gym.Env):
         return {k: self._convert(k, raw["object-state" if k == "object" else k]) for k in self.obs_keys}
 
     def _convert(self, key: str, value: np.ndarray) -> np.ndarray:
-        if self._is_image(key):  # OpenGL's rows run bottom-up; robomimic stores them top-down
+        if key in self._image_keys:  # OpenGL's rows run bottom-up; robomimic stores them top-down
             return np.ascontiguousarray(value[::-1], dtype=np.uint8)
         return np.asarray(value, dtype=np.float32)
 
