@@ -103,7 +103,7 @@ class Study:
             start = time.perf_counter()
             train(
                 DiffusionPolicy(config),
-                WindowDataset(demos, config.n_obs_steps, config.horizon, config.obs_keys),
+                WindowDataset(demos, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys),
                 self.config.train,
                 path,
                 snapshots=self.args.curve,

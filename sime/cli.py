@@ -133,7 +133,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     import torch
 
     from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, TrainConfig, WindowDataset, train
-    from sime.diffusion.train import checkpoint_metadata
+    from sime.diffusion.train import camera_metadata, checkpoint_metadata
     from sime.envs.demos import task_from_env_args
     from sime.storage import read_env_args, read_hdf5
 
@@ -152,10 +152,14 @@ def cmd_train(args: argparse.Namespace) -> None:
     if keys:
         overrides["obs_keys"] = keys
     config = DiffusionPolicyConfig.for_episodes(episodes, **overrides)
-    data = WindowDataset(episodes, config.n_obs_steps, config.horizon, config.obs_keys)
+    data = WindowDataset(episodes, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys)
     torch.manual_seed(args.seed)
     train(
-        DiffusionPolicy(config), data, TrainConfig(iterations=args.iterations, seed=args.seed), args.out, metadata={"task": task}
+        DiffusionPolicy(config),
+        data,
+        TrainConfig(iterations=args.iterations, seed=args.seed),
+        args.out,
+        metadata={"task": task, **camera_metadata(episodes, config)},
     )
     print(
         f"trained on {len(episodes)} episodes ({len(data)} windows) of {task or 'an unnamed task'} for "
@@ -183,13 +187,14 @@ def _rollouts(args: argparse.Namespace, exploration: Exploration, store_path: Pa
     from sime.storage import EpisodeStore
 
     task = canonical_task(args.task)
-    trained_on = checkpoint_metadata(args.policy).get("task")
-    if trained_on and canonical_task(trained_on) != task:
-        raise ValueError(f"{args.policy} was trained on {trained_on}, not {task}")
+    trained = checkpoint_metadata(args.policy)
+    if trained.get("task") and canonical_task(trained["task"]) != task:
+        raise ValueError(f"{args.policy} was trained on {trained['task']}, not {task}")
     store = EpisodeStore(store_path) if store_path else None
+    cameras = trained.get("cameras", ())  # an image policy's envs render what it was trained on
     episodes = collect(
         load_policy(args.policy),
-        rollout_env_factory(task, args.max_episode_steps),
+        rollout_env_factory(task, args.max_episode_steps, cameras, trained.get("image_size", 84)),
         args.states,
         args.attempts,
         exploration,

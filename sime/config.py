@@ -72,6 +72,10 @@ class ImproveConfig:
         train: optimization settings of every policy.
         policy: DiffusionPolicyConfig overrides, e.g. {"denoiser": "mlp", "horizon": 20}.
         max_episode_steps: episode limit; null: the task's own.
+        cameras: cameras recorded as ``<camera>_image`` in demos and rollouts (robosuite:
+            agentview, robot0_eye_in_hand; Meta-World: corner, topview, ...); the policy then
+            encodes each with its own ResNet-18. Empty: low-dim state only.
+        image_size: height and width of each camera image.
         num_envs: simulator worker processes.
         arms: arms to run; ["sime"] for an ablation that shares its baseline with another run.
         in_sample_eval: also evaluate on round 0's collection states, as the released code does.
@@ -101,6 +105,8 @@ class ImproveConfig:
     train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(iterations=1000, lr=1e-3))
     policy: dict[str, Any] = dataclasses.field(default_factory=dict)
     max_episode_steps: int | None = None
+    cameras: tuple[str, ...] = ()
+    image_size: int = 84
     num_envs: int = 8
     arms: tuple[Arm, ...] = ARMS
     in_sample_eval: bool = False
@@ -124,6 +130,18 @@ class ImproveConfig:
         if self.early_stop and self.selection != "inter_demo":
             raise ValueError(
                 f"early_stop needs selection 'inter_demo' (it cannot change what SR < θ keeps), got {self.selection!r}"
+            )
+        if self.image_size < 8:
+            raise ValueError(f"image_size must be at least 8, got {self.image_size!r}")
+        raw = [
+            arm
+            for arm, e in (("exploration", self.exploration), ("baseline", self.baseline))
+            if e.kind == "modal" and e.noise_units == "raw"
+        ]
+        if self.cameras and raw:
+            raise ValueError(
+                f"{raw[0]}.noise_units 'raw' puts σ on raw low-dim state, which an image policy's z does not hold; "
+                "with cameras use 'normalized' (the paper protocol's image σ: 0.5 on the whole z)"
             )
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be positive, got {self.max_episode_steps!r}")

@@ -78,6 +78,11 @@ class Episode:
     def obs_keys(self) -> list[str]:
         return list(self.observations)
 
+    @property
+    def image_keys(self) -> list[str]:
+        """Keys holding camera frames: uint8 arrays of shape (T, H, W, 3)."""
+        return [k for k, v in self.observations.items() if v.dtype == np.uint8 and v.ndim == 4 and v.shape[-1] == 3]
+
     def obs_array(self, keys: Sequence[str] | None = None) -> np.ndarray:
         """Concatenate the given observation keys (default: all, in order) into (T, obs_dim)."""
         keys = self.obs_keys if keys is None else list(keys)

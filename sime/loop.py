@@ -22,6 +22,7 @@ import torch
 
 from sime.config import ARMS, ImproveConfig, differences
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
+from sime.diffusion.train import camera_metadata
 from sime.episodes import Episode
 from sime.metrics import success_summary
 from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
@@ -75,7 +76,8 @@ class ImproveRun:
     def _default_env_fn(self) -> Callable:
         from sime.envs import rollout_env_factory
 
-        return rollout_env_factory(self.config.task, self.config.max_episode_steps)
+        cfg = self.config
+        return rollout_env_factory(cfg.task, cfg.max_episode_steps, cfg.cameras, cfg.image_size)
 
     def _check_disjoint_states(self) -> None:
         evaluation = set(state_seeds(EVAL_SEED, self.config.eval_states))
@@ -96,6 +98,8 @@ class ImproveRun:
                 self.config.demo_seed,
                 self.progress,
                 strategies=self.config.demo_strategies,
+                cameras=self.config.cameras,
+                image_size=self.config.image_size,
             )
         return read_hdf5(path)
 
@@ -105,7 +109,7 @@ class ImproveRun:
         if path.exists() and torch.load(path, weights_only=False)["step"] >= self.config.train.iterations:
             return path
         config = DiffusionPolicyConfig.for_episodes(data, **self.config.policy)
-        dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys)
+        dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys)
         torch.manual_seed(seed)
         policy = DiffusionPolicy(config)
         if init is not None and self.config.finetune:
@@ -116,7 +120,7 @@ class ImproveRun:
             dataclasses.replace(self.config.train, seed=seed),
             path,
             progress=self.progress,
-            metadata={"task": self.config.task},
+            metadata={"task": self.config.task, **camera_metadata(data, config)},
             desc=_label(path.relative_to(self.out).parent, "train"),
         )
         return path
@@ -155,7 +159,10 @@ class ImproveRun:
     def _workers(self):
         if self._envs is None:
             attempts = max(self.config.collect_attempts, self.config.eval_attempts)
-            self._envs = make_vector_env(self.env_fn, self.config.num_envs, attempts, backend=self.backend, address=self.address)
+            context = "spawn" if self.config.cameras else None  # see make_vector_env
+            self._envs = make_vector_env(
+                self.env_fn, self.config.num_envs, attempts, backend=self.backend, address=self.address, context=context
+            )
         return self._envs
 
     def close(self) -> None:

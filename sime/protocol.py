@@ -22,6 +22,8 @@ RELEASED_CODE: dict[str, str] = {
     "diffusion": "100 training steps, squared-cosine betas, ε-prediction, DDIM 20 steps, η = 0, clip_sample",
     "training": "100 iterations × 1,000 epochs = 100,000 steps, batch 64, AdamW lr 3e-4, β (0.95, 0.999), 2,000 warm-up steps, no EMA",
     "modal noise": "σ = 0.01 added to raw low-dim observations, schedule 1 − k/K (κ1 = 0, κ2 = 1)",
+    "image noise": "σ = 0.5 on the whole conditioning vector (every camera's features and the state)",
+    "image encoder": "two 84 x 84 cameras (agentview, wrist), a ResNet-18 each with GroupNorm, 64-d features, no crop",
     "normalization": "low-dim observations reach the encoder unnormalized",
     "episodes": "limit 400 steps (single-arm tasks); success ends the episode",
     "data": "100 initial states × 5 attempts for collection and for evaluation; 4 seeds",
@@ -71,6 +73,8 @@ def paper_config(task: str, overrides: dict[str, Any] | None = None):
         "max_episode_steps": PAPER_HORIZONS[task] if robomimic else METAWORLD_HORIZON,
         "in_sample_eval": True,
     }
+    if (overrides or {}).get("cameras"):  # the released image runs' σ, on z as the encoder gives it
+        base["exploration"] = {"kind": "modal", "noise_scale": 0.5, "noise_units": "normalized", "schedule": "annealed"}
     return from_dict(ImproveConfig, merge(base, overrides or {}))
 
 

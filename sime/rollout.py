@@ -114,10 +114,14 @@ def make_vector_env(
     asynchronous: bool = True,
     backend: Backend = "local",
     address: str | None = None,
+    context: str | None = None,
 ) -> gym.vector.VectorEnv:
     """N workers, each ``MultiAttemptWrapper(env_fn(), attempts)``, with resets under our control:
     local processes (``asynchronous``) or this process, or Ray actors on the cluster at
-    ``address`` (:mod:`sime.ray_backend`; None starts Ray on this machine)."""
+    ``address`` (:mod:`sime.ray_backend`; None starts Ray on this machine).
+
+    ``context`` is the local processes' start method; camera envs need ``"spawn"``: a worker
+    forked after this process made an EGL context hangs making its own."""
     if backend == "ray":
         from sime.ray_backend import RayVectorEnv
 
@@ -127,7 +131,7 @@ def make_vector_env(
     fns = [lambda: MultiAttemptWrapper(env_fn(), attempts=attempts)] * num_envs
     kwargs = dict(autoreset_mode=gym.vector.AutoresetMode.DISABLED)
     if asynchronous:
-        return gym.vector.AsyncVectorEnv(fns, **kwargs)
+        return gym.vector.AsyncVectorEnv(fns, context=context, **kwargs)
     return gym.vector.SyncVectorEnv(fns, **kwargs)
 
 
@@ -176,7 +180,8 @@ def collect(
     if jobs:
         owned = envs is None
         if owned:  # sized by the states, not the jobs left, so that a resumed run batches the same way
-            envs = make_vector_env(env_fn, min(num_envs, num_states), attempts, asynchronous, backend, address)
+            context = "spawn" if policy.config.image_keys else None  # camera envs: see make_vector_env
+            envs = make_vector_env(env_fn, min(num_envs, num_states), attempts, asynchronous, backend, address, context)
         generator = RowGenerators(envs.num_envs)
         threads = torch.get_num_threads()
         if not isinstance(envs, gym.vector.SyncVectorEnv):

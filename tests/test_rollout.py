@@ -144,17 +144,16 @@ def test_exploring_restores_the_denoiser(policy):
         Exploration("bogus")
 
 
+# The smallest loop on a real simulator: 2 demos, 2 x 2 collection, 2 evaluation states.
+TINY_LOOP = dict(task="reach-v3", demos=2, collect_states=2, collect_attempts=2, eval_states=2, num_envs=2)
+
+
 def test_improve_runs_end_to_end_and_resumes(tmp_path):
     cfg = ImproveConfig(
-        task="reach-v3",
-        demos=2,
-        collect_states=2,
-        collect_attempts=2,
-        eval_states=2,
+        **TINY_LOOP,
         eval_attempts=2,
         train={"iterations": 20, "batch_size": 16},
         max_episode_steps=20,
-        num_envs=2,
         policy={"down_dims": [16, 32], "step_embed_dim": 16},
     )
     results = run_improve(cfg, tmp_path, progress=False)
@@ -200,6 +199,36 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
     assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
 
 
+def test_improve_runs_on_camera_images_end_to_end(tmp_path):
+    from sime.diffusion.train import load_policy
+    from sime.protocol import paper_config
+
+    assert paper_config("reach-v3", {"cameras": ["corner"]}).exploration.noise_scale == 0.5  # the released image σ
+    cfg = ImproveConfig(
+        **TINY_LOOP,
+        eval_attempts=1,
+        arms=("sime",),
+        exploration=Exploration("modal", noise_scale=0.5, noise_units="normalized"),
+        train={"iterations": 10, "batch_size": 8},
+        policy={"denoiser": "mlp", "horizon": 8, "n_action_steps": 4, "image_feature_dim": 8},
+        max_episode_steps=12,
+        cameras=("corner",),
+        image_size=32,
+    )
+    results = run_improve(cfg, tmp_path, progress=False)
+    assert results["seeds"]["0"]["rounds"][1]["sime"]["eval"]["episodes"] == 2
+    collected = read_hdf5(tmp_path / "seed0/round0/sime/collect.hdf5")
+    frames = collected[0].observations["corner_image"]
+    assert frames.dtype == np.uint8 and frames.shape == (len(collected[0]), 32, 32, 3) and frames.std() > 0
+    pi1 = load_policy(tmp_path / "seed0/round1/sime/policy.pt")
+    assert pi1.config.image_keys == ("corner_image",) and pi1.config.obs_keys == ("obs",)
+    # `sime eval` remakes the envs with the cameras the checkpoint records.
+    from sime.cli import main
+
+    args = ["eval", str(tmp_path / "seed0/round1/sime/policy.pt"), "reach-v3", "--states", "1", "--attempts", "1"]
+    assert main([*args, "--num-envs", "1", "--max-episode-steps", "5"]) == 0
+
+
 @pytest.mark.parametrize(
     "bad,match",
     [
@@ -210,6 +239,8 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
         ({"arms": ("sime", "oracle")}, "oracle"),
         ({"arms": ()}, "arms"),
         ({"demo_strategies": "random"}, "demo_strategies"),
+        ({"cameras": ("corner",)}, "noise_units 'raw'"),
+        ({"image_size": 4}, "image_size"),
     ],
 )
 def test_bad_config_fails_before_work(bad, match):

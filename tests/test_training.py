@@ -85,3 +85,20 @@ def test_agent_calls_the_policy_once_per_chunk_for_all_envs():
         agent.act(np.zeros((2, 2)))
     with pytest.raises(ValueError, match="obs_keys"):
         agent.act({"a": obs})
+
+
+def test_bf16_training_learns_like_fp32_and_keeps_fp32_weights():
+    data = WindowDataset(two_mode_episodes(40, seed=2), n_obs_steps=2, horizon=8)
+    obs, actions, weights, mask = data.batch(torch.arange(64))
+    losses = {}
+    for precision in ("fp32", "bf16"):
+        torch.manual_seed(0)
+        policy = train(DiffusionPolicy(**SMALL), data, TrainConfig(iterations=150, lr=1e-3, precision=precision), progress=False)
+        assert all(p.dtype == torch.float32 for p in policy.parameters())
+        losses[precision] = policy.compute_loss(obs, actions, weights, mask, generator=torch.Generator().manual_seed(0)).item()
+    untrained = DiffusionPolicy(**SMALL)
+    untrained.fit_normalizers(data.all_observations, data.all_actions)
+    start = untrained.compute_loss(obs, actions, weights, mask, generator=torch.Generator().manual_seed(0)).item()
+    assert losses["bf16"] < 0.5 * start and losses["bf16"] < 1.5 * losses["fp32"], (start, losses)
+    with pytest.raises(ValueError, match="'fp16'"):
+        TrainConfig(precision="fp16")

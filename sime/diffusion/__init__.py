@@ -6,12 +6,14 @@ from sime.diffusion.policy import DiffusionPolicy, DiffusionPolicyConfig, LowDim
 from sime.diffusion.scheduler import DDIMSampler
 from sime.diffusion.train import TrainConfig, load_policy, train
 from sime.diffusion.unet import ConditionalUnet1D
+from sime.diffusion.vision import ImageEncoder
 
 __all__ = [
     "ConditionalUnet1D",
     "DDIMSampler",
     "DiffusionPolicy",
     "DiffusionPolicyConfig",
+    "ImageEncoder",
     "LowDimEncoder",
     "MLPDenoiser",
     "MinMaxNormalizer",

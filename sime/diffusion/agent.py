@@ -23,7 +23,15 @@ def flatten_obs(obs: np.ndarray | Mapping[str, np.ndarray], keys: Sequence[str] 
 
 def check_observation_space(config, space: gym.Space) -> None:
     """Raise ``ValueError`` unless observations from ``space`` give the policy's ``obs_dim`` inputs
-    (its ``obs_keys`` in a dict space), so a mismatched checkpoint fails before any rollout."""
+    (its ``obs_keys`` in a dict space) and its cameras, so a mismatched checkpoint fails before any rollout."""
+    if config.image_keys:
+        spaces = space.spaces if isinstance(space, gym.spaces.Dict) else {}
+        lacking = [k for k in config.image_keys if k not in spaces]
+        if lacking:
+            raise ValueError(
+                f"the policy reads camera keys {list(config.image_keys)} but the env gives {list(spaces)} "
+                f"(missing {lacking}); make the env with the cameras the policy was trained on (cameras=...)"
+            )
     if isinstance(space, gym.spaces.Dict):
         missing = [k for k in config.obs_keys or () if k not in space.spaces]
         if config.obs_keys is None or missing:
@@ -32,7 +40,7 @@ def check_observation_space(config, space: gym.Space) -> None:
                 f"{list(space.spaces)} (missing {missing}); train on the env's keys "
                 "(`sime train --obs-keys`) or evaluate on the task the policy was trained for"
             )
-        size = sum(int(np.prod(space.spaces[k].shape)) for k in config.obs_keys)
+        size = sum(int(np.prod(space.spaces[k].shape)) for k in config.obs_keys)  # type: ignore[union-attr]
     else:
         size = int(np.prod(space.shape))
     if size != config.obs_dim:
@@ -79,6 +87,7 @@ class PolicyAgent:
         self.action_noise_std = action_noise_std
         cfg = policy.config
         self._history = np.zeros((num_envs, cfg.n_obs_steps, cfg.obs_dim), np.float32)
+        self._images: dict[str, np.ndarray] = {}  # camera key -> (N, To, H, W, 3), sized by the first frames
         self._queue = np.zeros((num_envs, cfg.n_action_steps, cfg.action_dim), np.float32)
         self._left = np.zeros(num_envs, np.int64)  # actions left in each queue
         self._fresh = np.ones(num_envs, bool)  # next observation starts an episode
@@ -93,17 +102,39 @@ class PolicyAgent:
         flat = flatten_obs(obs, self.policy.config.obs_keys)
         if flat.shape != (self.num_envs, self.policy.config.obs_dim):
             raise ValueError(f"expected observations of shape ({self.num_envs}, {self.policy.config.obs_dim}), got {flat.shape}")
-        self._history[self._fresh] = flat[self._fresh, None, :]
-        self._history[~self._fresh] = np.concatenate([self._history[~self._fresh, 1:], flat[~self._fresh, None]], axis=1)
+        _push(self._history, flat, self._fresh)
+        for key in self.policy.config.image_keys:
+            frames = np.asarray(obs[key])  # type: ignore[index]
+            history = self._images.setdefault(
+                key, np.zeros((self.num_envs, self.policy.config.n_obs_steps, *frames.shape[1:]), np.uint8)
+            )
+            if frames.shape != (self.num_envs, *history.shape[2:]):
+                raise ValueError(
+                    f"{key} frames must be ({self.num_envs}, {', '.join(map(str, history.shape[2:]))}), got {frames.shape}"
+                )
+            _push(history, frames, self._fresh)
         self._fresh[:] = False
         need = self._left == 0
         if need.any():
             if isinstance(self.generator, RowGenerators):
                 self.generator.active = need
-            chunk = self.policy.predict_action(torch.from_numpy(self._history), self.generator, self.eta, self.action_noise_std)
+            chunk = self.policy.predict_action(self._policy_obs(), self.generator, self.eta, self.action_noise_std)
             self._queue[need] = chunk.numpy()[need]
             self._left[need] = self.policy.config.n_action_steps
             self.policy_calls += 1
         actions = self._queue[np.arange(self.num_envs), self.policy.config.n_action_steps - self._left]
         self._left -= 1
         return actions.copy()
+
+    def _policy_obs(self):
+        state = torch.from_numpy(self._history)
+        if not self.policy.config.image_keys:
+            return state
+        return {"state": state, **{k: torch.from_numpy(v) for k, v in self._images.items()}}
+
+
+def _push(history: np.ndarray, current: np.ndarray, fresh: np.ndarray) -> None:
+    """Shift ``current`` into the (N, To, ...) ``history``; a fresh row is filled with it, as in
+    training, where the first window repeats the first step."""
+    history[fresh] = current[fresh, None]
+    history[~fresh] = np.concatenate([history[~fresh, 1:], current[~fresh, None]], axis=1)

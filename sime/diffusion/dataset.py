@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from sime.diffusion.policy import PolicyObs
 from sime.episodes import Episode
 
 
@@ -18,8 +19,11 @@ class WindowDataset:
     are masked out of the loss. Its weight is the episode's step weight at t
     (:meth:`Episode.step_weights`); windows of weight 0 are dropped.
 
+    Camera frames (``image_keys``) are held once per step, uint8, and indexed by window
+    (``frame_index`` (N, To)), so a window costs no copy of its images until it is batched.
+
     Attributes: ``obs`` (N, To, obs_dim), ``actions`` (N, H, action_dim), ``action_mask``
-    (N, H), ``weights`` (N,).
+    (N, H), ``weights`` (N,), ``images`` {key: (steps, H, W, 3)}.
     """
 
     def __init__(
@@ -28,16 +32,24 @@ class WindowDataset:
         n_obs_steps: int,
         horizon: int,
         obs_keys: Sequence[str] | None = None,
+        image_keys: Sequence[str] = (),
     ):
         if not episodes:
             raise ValueError("WindowDataset needs at least one episode")
-        obs, actions, masks, weights = [], [], [], []
+        self.image_keys = tuple(image_keys)
+        if obs_keys is None and self.image_keys:
+            obs_keys = [k for k in episodes[0].obs_keys if k not in self.image_keys]
+        obs, actions, masks, weights, frames, start = [], [], [], [], [], 0
         for ep in episodes:
             o, a, m, w = _windows(ep.obs_array(obs_keys), ep.actions, ep.step_weights(), n_obs_steps, horizon)
             obs.append(o), actions.append(a), masks.append(m), weights.append(w)
+            frames.append(start + _window_steps(len(ep), n_obs_steps, horizon)[:, :n_obs_steps])
+            start += len(ep)
         keep = np.concatenate(weights) > 0
         if not keep.any():
             raise ValueError("every window has weight 0: nothing to train on")
+        self.frame_index = torch.from_numpy(np.concatenate(frames)[keep])
+        self.images = {k: torch.from_numpy(np.concatenate([_frames(ep, k) for ep in episodes])) for k in self.image_keys}
         self.obs = torch.from_numpy(np.concatenate(obs)[keep])
         self.actions = torch.from_numpy(np.concatenate(actions)[keep])
         self.action_mask = torch.from_numpy(np.concatenate(masks)[keep])
@@ -48,16 +60,33 @@ class WindowDataset:
     def __len__(self) -> int:
         return len(self.obs)
 
-    def batch(self, indices: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.obs[indices], self.actions[indices], self.weights[indices], self.action_mask[indices]
+    def batch(self, indices: torch.Tensor) -> tuple[PolicyObs, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(obs, actions, weights, action_mask) of the windows at ``indices``; obs is the
+        policy's input (:data:`~sime.diffusion.policy.PolicyObs`)."""
+        obs: PolicyObs = self.obs[indices]
+        if self.image_keys:
+            frames = self.frame_index[indices]
+            obs = {"state": obs, **{k: images[frames] for k, images in self.images.items()}}
+        return obs, self.actions[indices], self.weights[indices], self.action_mask[indices]
+
+
+def _frames(episode: Episode, key: str) -> np.ndarray:
+    if key not in episode.image_keys:
+        raise KeyError(f"episode has no camera key {key!r}; its camera keys are {episode.image_keys}")
+    return episode.observations[key]
+
+
+def _window_steps(length: int, n_obs: int, horizon: int) -> np.ndarray:
+    """(T, H): the step each slot of each window reads, edge-padded (the first / last step repeats)."""
+    offsets = np.arange(horizon) - (n_obs - 1)
+    return (np.arange(length)[:, None] + offsets[None, :]).clip(0, length - 1)
 
 
 def _windows(obs: np.ndarray, actions: np.ndarray, weights: np.ndarray, n_obs: int, horizon: int):
     length = len(actions)
-    current = np.arange(length)
     offsets = np.arange(horizon) - (n_obs - 1)
-    steps = current[:, None] + offsets[None, :]  # (T, H) absolute step of each window slot
-    clipped = steps.clip(0, length - 1)  # edge padding repeats the first / last step
+    steps = np.arange(length)[:, None] + offsets[None, :]  # (T, H) absolute step of each window slot
+    clipped = _window_steps(length, n_obs, horizon)
     window_obs = obs[clipped[:, :n_obs]].astype(np.float32)
     window_actions = actions[clipped].astype(np.float32)
     mask = ((steps >= 0) & (steps < length)).astype(np.float32)

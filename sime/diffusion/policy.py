@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
 import torch
@@ -13,8 +13,13 @@ from sime.diffusion import cpu_kernels
 from sime.diffusion.mlp import MLPDenoiser
 from sime.diffusion.scheduler import DDIMSampler
 from sime.diffusion.unet import ConditionalUnet1D
+from sime.diffusion.vision import ImageEncoder
 from sime.exploration import add_action_noise
 from sime.rng import Generator, randn
+
+# A policy's observation history: (B, To, obs_dim) low-dim state, or, for an image policy, a
+# mapping {"state": (B, To, obs_dim), <image key>: (B, To, H, W, 3) uint8, ...}.
+PolicyObs = torch.Tensor | Mapping[str, torch.Tensor]
 
 
 @dataclasses.dataclass
@@ -34,7 +39,12 @@ class DiffusionPolicyConfig:
         num_train_timesteps: K, the diffusion steps of training.
         num_inference_steps: DDIM steps at inference.
         clip_sample: clip the predicted x0 to [−1, 1].
-        obs_keys: observation keys the policy reads, in order; null: every key of the data.
+        obs_keys: low-dim observation keys the policy reads, in order; null: every non-image
+            key of the data.
+        image_keys: camera keys (uint8 (H, W, 3) frames, e.g. ``agentview_image``), each
+            encoded by its own ResNet-18 (:class:`~sime.diffusion.vision.ImageEncoder`);
+            empty: a low-dim policy.
+        image_feature_dim: features per camera in the conditioning vector.
         denoiser: unet (Chi et al.'s 1-D U-Net) or mlp (:class:`~sime.diffusion.mlp.MLPDenoiser`,
             behind the same call).
         mlp_width: hidden width of the MLP denoiser.
@@ -54,6 +64,8 @@ class DiffusionPolicyConfig:
     num_inference_steps: int = 20
     clip_sample: bool = True
     obs_keys: tuple[str, ...] | None = None
+    image_keys: tuple[str, ...] = ()
+    image_feature_dim: int = 64
     denoiser: Literal["unet", "mlp"] = "unet"
     mlp_width: int = 256
     mlp_depth: int = 4
@@ -61,6 +73,11 @@ class DiffusionPolicyConfig:
     def __post_init__(self) -> None:
         self.down_dims = tuple(self.down_dims)
         self.obs_keys = None if self.obs_keys is None else tuple(self.obs_keys)
+        self.image_keys = tuple(self.image_keys)
+        if self.obs_keys is not None and set(self.obs_keys) & set(self.image_keys):
+            raise ValueError(f"keys {sorted(set(self.obs_keys) & set(self.image_keys))} are in both obs_keys and image_keys")
+        if self.image_keys and self.image_feature_dim < 1:
+            raise ValueError(f"image_feature_dim must be positive, got {self.image_feature_dim!r}")
         for name in ("obs_dim", "action_dim", "horizon", "n_obs_steps", "n_action_steps"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -80,11 +97,15 @@ class DiffusionPolicyConfig:
 
     @classmethod
     def for_episodes(cls, episodes: Sequence[Any], **settings: Any) -> DiffusionPolicyConfig:
-        """The config for training on ``episodes``: their sizes, their observation keys unless
-        ``settings`` names ``obs_keys``, and the other ``settings``."""
-        keys = tuple(settings.pop("obs_keys", None) or episodes[0].obs_keys)
-        obs_dim = episodes[0].obs_array(keys).shape[1]
-        return cls(obs_dim=obs_dim, action_dim=episodes[0].actions.shape[1], obs_keys=keys, **settings)
+        """The config for training on ``episodes``: their sizes, their camera keys as
+        ``image_keys`` and their other keys as ``obs_keys`` (unless ``settings`` names them;
+        ``image_keys=[]`` makes a low-dim policy of camera data), and the other ``settings``."""
+        first = episodes[0]
+        images = settings.pop("image_keys", None)
+        images = tuple(first.image_keys if images is None else images)
+        keys = tuple(settings.pop("obs_keys", None) or [k for k in first.obs_keys if k not in first.image_keys])
+        obs_dim = first.obs_array(keys).shape[1]
+        return cls(obs_dim=obs_dim, action_dim=first.actions.shape[1], obs_keys=keys, image_keys=images, **settings)
 
 
 class MinMaxNormalizer(nn.Module):
@@ -151,7 +172,11 @@ class DiffusionPolicy(nn.Module):
         self.config = config
         self.obs_normalizer = MinMaxNormalizer(config.obs_dim)
         self.action_normalizer = MinMaxNormalizer(config.action_dim)
-        self.obs_encoder = LowDimEncoder(config.obs_dim, config.n_obs_steps)
+        self.obs_encoder: nn.Module = (
+            ImageEncoder(config.image_keys, config.obs_dim, config.n_obs_steps, config.image_feature_dim)
+            if config.image_keys
+            else LowDimEncoder(config.obs_dim, config.n_obs_steps)
+        )
         self.model: nn.Module = _make_denoiser(config, self.obs_encoder.output_dim)
         self.scheduler = DDIMSampler(config.num_train_timesteps, config.num_inference_steps, config.clip_sample)
 
@@ -185,16 +210,35 @@ class DiffusionPolicy(nn.Module):
             raise ValueError(f"sigma must be a float or a ({self.config.obs_dim},) tensor, got shape {tuple(sigma.shape)}")
         return (sigma * self.obs_normalizer.scale).repeat(self.config.n_obs_steps)
 
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """z = ψ(o): conditioning features from a (B, To, obs_dim) history in env units."""
-        self.check_obs(obs)
-        return self.obs_encoder(self.obs_normalizer.normalize(obs))
+    def encode(self, obs: PolicyObs) -> torch.Tensor:
+        """z = ψ(o): conditioning features from an observation history in env units."""
+        state = self.state_of(obs)
+        self.check_obs(state)
+        state = self.obs_normalizer.normalize(state.to(self.obs_normalizer.scale.dtype))
+        if not self.config.image_keys:
+            return self.obs_encoder(state)
+        return self.obs_encoder({**{k: torch.as_tensor(obs[k]) for k in self.config.image_keys}, "state": state})
+
+    def state_of(self, obs: PolicyObs) -> torch.Tensor:
+        """The low-dim part of ``obs``; an image policy's must be a mapping with its image keys."""
+        if not self.config.image_keys:
+            if isinstance(obs, Mapping):
+                raise TypeError(f"a low-dim policy takes a (B, To, obs_dim) tensor, got a mapping with keys {sorted(obs)}")
+            return torch.as_tensor(obs)
+        if not isinstance(obs, Mapping):
+            raise TypeError(
+                f"an image policy takes a mapping with 'state' and {list(self.config.image_keys)}, got {type(obs).__name__}"
+            )
+        missing = [k for k in ("state", *self.config.image_keys) if k not in obs]
+        if missing:
+            raise KeyError(f"the image policy's observations lack {missing}; got {sorted(obs)}")
+        return torch.as_tensor(obs["state"])
 
     @torch.inference_mode()
-    def sample_chunk(self, obs: torch.Tensor, generator: Generator = None, eta: float = 0.0) -> torch.Tensor:
+    def sample_chunk(self, obs: PolicyObs, generator: Generator = None, eta: float = 0.0) -> torch.Tensor:
         """The full denoised chunk (B, horizon, action_dim) in normalized units."""
-        cond = self.encode(obs.to(self.obs_normalizer.scale.dtype))
-        shape = (obs.shape[0], self.config.horizon, self.config.action_dim)
+        cond = self.encode(obs)
+        shape = (cond.shape[0], self.config.horizon, self.config.action_dim)
         x = randn(shape, generator, cond.dtype, cond.device)  # a^K ~ N(0, I) (paper, Eq. 1)
         for index, k in enumerate(self.scheduler.timesteps.tolist()):
             eps = self.model(x, k, global_cond=cond)  # ε_θ(a^k, z, k) (paper, Eq. 7)
@@ -203,17 +247,18 @@ class DiffusionPolicy(nn.Module):
 
     def predict_action(
         self,
-        obs: torch.Tensor,
+        obs: PolicyObs,
         generator: Generator = None,
         eta: float = 0.0,
         action_noise_std: float = 0.0,
     ) -> torch.Tensor:
-        """Actions to execute, (B, n_action_steps, action_dim) in env units, from (B, To, obs_dim).
+        """Actions to execute, (B, n_action_steps, action_dim) in env units, from a (B, To, obs_dim)
+        history (or an image policy's mapping, :data:`PolicyObs`).
 
         ``eta`` > 0 is DDIM's stochastic sampling ("Diffusion Randomness" at 1);
         ``action_noise_std`` > 0 adds the "Action-level Noise" baseline in env units.
         """
-        chunk = self.action_normalizer.unnormalize(self.sample_chunk(torch.as_tensor(obs), generator, eta))
+        chunk = self.action_normalizer.unnormalize(self.sample_chunk(obs, generator, eta))
         start = self.config.n_obs_steps - 1
         actions = chunk[:, start : start + self.config.n_action_steps]
         if action_noise_std > 0:
@@ -222,7 +267,7 @@ class DiffusionPolicy(nn.Module):
 
     def compute_loss(
         self,
-        obs: torch.Tensor,
+        obs: PolicyObs,
         actions: torch.Tensor,
         weights: torch.Tensor | None = None,
         action_mask: torch.Tensor | None = None,

@@ -8,7 +8,7 @@ import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from tqdm.auto import tqdm
@@ -33,6 +33,8 @@ class TrainConfig:
         ema_max_decay: cap of the EMA decay.
         seed: seed of batch sampling and diffusion noise.
         checkpoint_every: steps between checkpoints (a killed run resumes from the last).
+        precision: fp32, or bf16: forward and backward under CPU bf16 autocast (weights and
+            optimizer stay fp32); 2.4x faster for the image encoder here (results/image_speed.json).
     """
 
     iterations: int = 2000
@@ -46,9 +48,12 @@ class TrainConfig:
     ema_max_decay: float = 0.9999
     seed: int = 0
     checkpoint_every: int = 500
+    precision: Literal["fp32", "bf16"] = "fp32"
 
     def __post_init__(self) -> None:
         self.betas = tuple(self.betas)
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
         if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
             raise ValueError(f"betas must be two numbers in [0, 1), got {self.betas!r}")
         for name in ("iterations", "batch_size", "checkpoint_every"):
@@ -109,7 +114,8 @@ def train(
     while step < config.iterations:
         indices = torch.randint(0, len(dataset), (config.batch_size,), generator=generator)
         obs, actions, weights, mask = dataset.batch(indices)
-        loss = policy.compute_loss(obs, actions, weights, mask, generator=generator)
+        with torch.autocast("cpu", torch.bfloat16, enabled=config.precision == "bf16"):
+            loss = policy.compute_loss(obs, actions, weights, mask, generator=generator)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)
@@ -195,6 +201,15 @@ def checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
         "obs_keys": payload["policy_config"].get("obs_keys"),
         **payload.get("metadata", {}),
     }
+
+
+def camera_metadata(episodes: Sequence[Any], config: DiffusionPolicyConfig) -> dict[str, Any]:
+    """What an image policy's checkpoint records so that its envs can be made again: the
+    ``cameras`` behind its ``<camera>_image`` keys and their ``image_size``; {} for low-dim."""
+    if not config.image_keys:
+        return {}
+    first = episodes[0].observations[config.image_keys[0]]
+    return {"cameras": [k.removesuffix("_image") for k in config.image_keys], "image_size": int(first.shape[1])}
 
 
 def _load(path: Path) -> dict[str, Any]:

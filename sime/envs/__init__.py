@@ -14,7 +14,7 @@ from __future__ import annotations
 import difflib
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import partial
 
 import gymnasium as gym
@@ -82,10 +82,15 @@ def register_envs() -> None:
             )
 
 
-def rollout_env_factory(task: str, max_episode_steps: int | None = None) -> Callable[[], gym.Env]:
+def rollout_env_factory(
+    task: str, max_episode_steps: int | None = None, cameras: Sequence[str] = (), image_size: int = 84
+) -> Callable[[], gym.Env]:
     """The env factory of collection and evaluation: success ends an episode; the task's own
-    episode limit unless ``max_episode_steps`` is given."""
+    episode limit unless ``max_episode_steps`` is given; ``cameras`` add ``<camera>_image``
+    observations of ``image_size`` pixels."""
     kwargs: dict = {"terminate_on_success": True}
+    if cameras:
+        kwargs.update(cameras=tuple(cameras), image_size=image_size)
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = max_episode_steps
     return partial(make_env, canonical_task(task), **kwargs)
