@@ -119,6 +119,7 @@ def task_record(task: str, units: list[dict[str, Any]]) -> dict[str, Any]:
         record[f"{arm}_minus_pi0_ci"] = list(interval(boot[:, i] - boot[:, 0]))
     record["sime_minus_baseline_ci"] = list(interval(boot[:, 2] - boot[:, 1]))
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
+    record.update(seed_control(grids))
     record["in_sample"] = {arm: float(np.mean([per_state(u["results"], arm, True) for u in units])) for arm in ARMS}
     arms = [u["results"]["seeds"] for u in units]
     record["selected"] = {
@@ -131,6 +132,19 @@ def task_record(task: str, units: list[dict[str, Any]]) -> dict[str, Any]:
     record["wall_s"] = [sum(u["wall_s"]) for u in units]
     record["setting"] = {"denoiser": cfg["policy"].get("denoiser", "unet"), "train_steps": cfg["train"]["iterations"]}
     return record
+
+
+def seed_control(grids: list[np.ndarray]) -> dict[str, Any]:
+    """The demos-alone control: every unit's π0 is trained on the same demos with its own seed,
+    so π0 of one seed against π0 of another is "retrain on the demos alone with a new seed".
+    Its spread is the change that seed noise alone makes, to set beside the arms' per-seed gains."""
+    pi0 = [g.mean() for g in grids[0]]
+    pairs = [abs(a - b) for i, a in enumerate(pi0) for b in pi0[i + 1 :]]
+    return {
+        "control_abs_diff": [float(d) for d in pairs],
+        "control_rel_diff": float(np.mean(pairs) / np.mean(pi0)) if pairs else None,
+        "per_seed_gain": {arm: [float(g.mean() - p) for g, p in zip(grids[i], pi0)] for i, arm in ((1, "baseline"), (2, "sime"))},
+    }
 
 
 def report() -> list[dict[str, Any]]:
@@ -176,6 +190,13 @@ def table_text(records: list[dict[str, Any]]) -> str:
             + f"; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
+        if r["control_abs_diff"]:
+            gains = {arm: " ".join(f"{g:+.3f}" for g in r["per_seed_gain"][arm]) for arm in ("baseline", "sime")}
+            lines.append(
+                f"{r['task']}: demos-alone control (pi0 of one seed against another's): |diff| "
+                f"{' '.join(f'{d:.3f}' for d in r['control_abs_diff'])} ({r['control_rel_diff'] * 100:.1f}% of pi0); "
+                f"per-seed gains over pi0: baseline {gains['baseline']}, SIME {gains['sime']}"
+            )
     return "\n".join(lines)
 
 
