@@ -8,6 +8,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sime.envs.rendering import fast_offscreen
+
 MAX_EPISODE_STEPS = 500
 # Meta-World's corner cameras look at the table upside down; these are turned the right way up.
 INVERTED_CAMERAS = ("corner", "corner2", "corner3", "corner4")
@@ -149,10 +151,9 @@ class _Cameras:
         if unknown:
             raise ValueError(f"unknown Meta-World cameras {unknown}; the scene has {names}")
         self.ids = {c: names.index(c) for c in cameras}
-        model.vis.quality.offsamples = 0  # before the offscreen buffer is made
+        fast_offscreen(model)  # multisampling off before the offscreen buffer is made
         self.viewer = OffScreenViewer(model, data, size, size)
-        self.viewer.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        self.viewer.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        fast_offscreen(model, self.viewer.scn)
 
     def render(self, camera: str) -> np.ndarray:
         return self.viewer.render("rgb_array", camera_id=self.ids[camera])

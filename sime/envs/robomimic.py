@@ -17,6 +17,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sime.envs.rendering import fast_offscreen
+
 
 @dataclasses.dataclass(frozen=True)
 class RobomimicTask:
@@ -51,15 +53,8 @@ def image_key(camera: str) -> str:
 
 
 def fast_rendering(sim) -> None:
-    """No multisampling, shadows or reflections: about 4x faster offscreen frames on a CPU
-    renderer (llvmpipe), at 84 px hardly visible."""
-    import mujoco
-
-    sim.model.vis.quality.offsamples = 0
-    context = getattr(sim, "_render_context_offscreen", None)
-    if context is not None:
-        context.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        context.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    """:func:`~sime.envs.rendering.fast_offscreen` on a robosuite sim and its offscreen context."""
+    fast_offscreen(sim.model, getattr(getattr(sim, "_render_context_offscreen", None), "scn", None))
 
 
 def _quiet_robosuite() -> None:
