@@ -178,7 +178,8 @@ def iql_weights(
 
     ``compose(inter_demo(0.5), iql_weights(demos))`` is inter- then intra-demo selection.
     The returned episodes are copies with ``weights`` set; ``demos`` keep weight 1 unless
-    ``weight_demos`` (then pass the demos through the selector too).
+    ``weight_demos`` (then pass the demos through the selector too). V and Q read ``obs_keys``,
+    by default every key but the camera frames: the values are learned from the state.
     """
     if beta <= 0:
         raise ValueError(f"beta must be positive, got {beta!r}")
@@ -187,7 +188,7 @@ def iql_weights(
         if not episodes:
             return []
         pool = list(episodes) + ([] if weight_demos else list(demos))
-        keys = obs_keys or pool[0].obs_keys
+        keys = obs_keys or [k for k in pool[0].obs_keys if k not in pool[0].image_keys]
         value = IQLValue(pool[0].obs_array(keys).shape[1], pool[0].actions.shape[1], config, keys).fit(pool, progress)
         return [
             ep.replace(weights=segment_weights(value.value(ep.obs_array(keys)).numpy(), horizon, beta, mode, max_weight))
