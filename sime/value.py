@@ -87,8 +87,10 @@ class IQLValue(nn.Module):
         super().__init__()
         self.config = config or IQLConfig()
         self.obs_keys = None if obs_keys is None else tuple(obs_keys)
-        self.q1, self.q2 = _mlp(obs_dim + action_dim, self.config.hidden), _mlp(obs_dim + action_dim, self.config.hidden)
-        self.v = _mlp(obs_dim, self.config.hidden)
+        with torch.random.fork_rng():  # initial weights from config.seed alone, whatever ran before
+            torch.manual_seed(self.config.seed)
+            self.q1, self.q2 = _mlp(obs_dim + action_dim, self.config.hidden), _mlp(obs_dim + action_dim, self.config.hidden)
+            self.v = _mlp(obs_dim, self.config.hidden)
         self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
         self.register_buffer("obs_low", torch.zeros(obs_dim))
         self.register_buffer("obs_scale", torch.ones(obs_dim))

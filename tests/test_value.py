@@ -93,9 +93,8 @@ def test_iql_weights_learn_from_the_state_not_the_camera_frames():
     straight, detours, _ = corridor(2)
     frames = np.zeros((1, 8, 8, 3), np.uint8)
     with_camera = [ep.replace(observations={**ep.observations, "cam_image": frames.repeat(len(ep), 0)}) for ep in detours[:3]]
-    torch.manual_seed(0)  # the value networks' initial weights
     weighted = iql_weights(config=IQLConfig(hidden=(16,), iterations=20), horizon=4)(with_camera)
-    torch.manual_seed(0)
+    torch.manual_seed(123)  # the global stream does not reach the value networks: config.seed does
     state_only = iql_weights(config=IQLConfig(hidden=(16,), iterations=20), horizon=4)(detours[:3])
     for a, b in zip(weighted, state_only):
         np.testing.assert_allclose(a.weights, b.weights, rtol=1e-5)
