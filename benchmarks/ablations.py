@@ -107,22 +107,38 @@ def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
 
 
 def variant_row(task: str, variant: str, units: list[dict[str, Any]], paper: float | None) -> dict[str, Any]:
+    """One variant's row, with Table I's SIME arm on the same seeds beside it (paired: same π0,
+    same evaluation states), since variants may have run on fewer seeds than Table I."""
+    seeds = [int(s) for u in units for s in u["results"]["seeds"]]
     pi0 = np.stack([per_state(u["results"], "pi0") for u in units])
     sime = np.stack([per_state(u["results"], "sime") for u in units])
-    boot = bootstrap_means([pi0, sime])
+    reference = np.stack([per_state(table1_unit(task, seed)["results"], "sime") for seed in seeds])
+    boot = bootstrap_means([pi0, sime, reference])
     gain = (sime.mean() - pi0.mean()) / pi0.mean() if pi0.mean() else None
     return {
         "task": task,
         "variant": variant,
-        "seeds": [int(s) for u in units for s in u["results"]["seeds"]],
+        "seeds": seeds,
         "pi0": float(pi0.mean()),
         "sime": float(sime.mean()),
         "sime_ci": list(interval(boot[:, 1])),
         "sime_gain": gain,
         "sime_minus_pi0_ci": list(interval(boot[:, 1] - boot[:, 0])),
-        "selected": [next(iter(u["results"]["seeds"].values()))["rounds"][1]["sime"]["selected"] for u in units],
+        "table1_sime_same_seeds": float(reference.mean()),
+        "minus_table1_sime_ci": list(interval(boot[:, 1] - boot[:, 2])),
+        "selected": [round1(u)["selected"] for u in units],
+        "collect_success": [round1(u)["collected"]["success_rate"] for u in units],
         "paper_gain_can20": paper,
     }
+
+
+def round1(unit: dict[str, Any]) -> dict[str, Any]:
+    """The SIME arm's round-1 entry of a unit (one training seed)."""
+    return next(iter(unit["results"]["seeds"].values()))["rounds"][1]["sime"]
+
+
+def table1_unit(task: str, seed: int) -> dict[str, Any]:
+    return json.loads((TABLE1 / "units" / f"{task}_seed{seed}.json").read_text())
 
 
 def report() -> None:
@@ -136,14 +152,18 @@ def report() -> None:
         (OUT / f"{table}.json").write_text(json.dumps(rows, indent=2))
         lines = [
             f"{table} table, SIME arm pi1' on held-out states (95% bootstrap CI over seeds and states); paper: Can-20",
-            f"{'task':<20}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}",
+            f"{'task':<20}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}  "
+            f"{'Table I SIME, same seeds':>24}  {'difference CI':>16}  selected  collection success",
         ]
         for r in rows:
             gain = f"{r['sime_gain'] * 100:+.1f}%" if r["sime_gain"] is not None else "-"
             paper = f"{r['paper_gain_can20'] * 100:+.1f}%" if r["paper_gain_can20"] is not None else "-"
             cell = f"{r['sime']:.3f} [{r['sime_ci'][0]:.3f},{r['sime_ci'][1]:.3f}]"
+            diff = "[{:+.3f},{:+.3f}]".format(*r["minus_table1_sime_ci"])
             lines.append(
-                f"{r['task']:<20}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}"
+                f"{r['task']:<20}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}  "
+                f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {r['selected']}  "
+                + " ".join(f"{c:.2f}" for c in r["collect_success"])
             )
         (OUT / f"{table}.txt").write_text("\n".join(lines) + "\n")
         print("\n".join(lines))
