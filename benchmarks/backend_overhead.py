@@ -97,8 +97,9 @@ def scaling(round_trip_ms: float, policy: dict[int, float], cores: int = 16) -> 
     sizes = np.array(sorted(policy))
     for nodes in (1, 2, 4, 8, 16, 32):
         actors = nodes * cores
-        call = float(np.interp(actors, sizes, [policy[b] for b in sizes]))  # beyond the largest batch: linear
-        if actors > sizes[-1]:
+        if actors <= sizes[-1]:
+            call = float(np.interp(actors, sizes, [policy[b] for b in sizes]))
+        else:  # beyond the largest measured batch: linear in the batch
             call = policy[int(sizes[-1])] * actors / sizes[-1]
         row: dict[str, float] = {"nodes": nodes, "actors": actors, "policy_ms_per_step": call / CHUNK}
         for task, cost in TASKS.items():

@@ -83,6 +83,12 @@ class Episode:
         """Keys holding camera frames: uint8 arrays of shape (T, H, W, 3)."""
         return [k for k, v in self.observations.items() if v.dtype == np.uint8 and v.ndim == 4 and v.shape[-1] == 3]
 
+    @property
+    def state_keys(self) -> list[str]:
+        """Every key but the camera frames."""
+        images = self.image_keys
+        return [k for k in self.observations if k not in images]
+
     def obs_array(self, keys: Sequence[str] | None = None) -> np.ndarray:
         """Concatenate the given observation keys (default: all, in order) into (T, obs_dim)."""
         keys = self.obs_keys if keys is None else list(keys)

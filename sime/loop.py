@@ -26,7 +26,7 @@ from sime.diffusion.train import camera_metadata
 from sime.episodes import Episode
 from sime.metrics import success_summary
 from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
-from sime.rollout import Backend, Exploration, collect, make_vector_env, state_seeds
+from sime.rollout import Backend, Exploration, collect, make_vector_env, state_seeds, worker_start_method
 from sime.selection import cannot_be_selected
 from sime.storage import EpisodeStore, read_hdf5
 
@@ -159,7 +159,7 @@ class ImproveRun:
     def _workers(self):
         if self._envs is None:
             attempts = max(self.config.collect_attempts, self.config.eval_attempts)
-            context = "spawn" if self.config.cameras else None  # see make_vector_env
+            context = worker_start_method(bool(self.config.cameras))
             self._envs = make_vector_env(
                 self.env_fn, self.config.num_envs, attempts, backend=self.backend, address=self.address, context=context
             )

@@ -107,6 +107,12 @@ def state_seeds(seed: int, num_states: int) -> list[int]:
     return np.random.default_rng(seed).integers(0, 2**31 - 1, size=num_states).tolist()
 
 
+def worker_start_method(renders: bool) -> str | None:
+    """The local workers' start method: ``"spawn"`` for envs that render (a worker forked after
+    this process made an EGL context hangs making its own), else the platform's default."""
+    return "spawn" if renders else None
+
+
 def make_vector_env(
     env_fn: EnvFactory,
     num_envs: int,
@@ -120,8 +126,7 @@ def make_vector_env(
     local processes (``asynchronous``) or this process, or Ray actors on the cluster at
     ``address`` (:mod:`sime.ray_backend`; None starts Ray on this machine).
 
-    ``context`` is the local processes' start method; camera envs need ``"spawn"``: a worker
-    forked after this process made an EGL context hangs making its own."""
+    ``context`` is the local processes' start method (:func:`worker_start_method`)."""
     if backend == "ray":
         from sime.ray_backend import RayVectorEnv
 
@@ -180,7 +185,7 @@ def collect(
     if jobs:
         owned = envs is None
         if owned:  # sized by the states, not the jobs left, so that a resumed run batches the same way
-            context = "spawn" if policy.config.image_keys else None  # camera envs: see make_vector_env
+            context = worker_start_method(bool(policy.config.image_keys))
             envs = make_vector_env(env_fn, min(num_envs, num_states), attempts, asynchronous, backend, address, context)
         generator = RowGenerators(envs.num_envs)
         threads = torch.get_num_threads()

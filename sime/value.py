@@ -190,7 +190,7 @@ def iql_weights(
         if not episodes:
             return []
         pool = list(episodes) + ([] if weight_demos else list(demos))
-        keys = obs_keys or [k for k in pool[0].obs_keys if k not in pool[0].image_keys]
+        keys = obs_keys or pool[0].state_keys
         value = IQLValue(pool[0].obs_array(keys).shape[1], pool[0].actions.shape[1], config, keys).fit(pool, progress)
         return [
             ep.replace(weights=segment_weights(value.value(ep.obs_array(keys)).numpy(), horizon, beta, mode, max_weight))

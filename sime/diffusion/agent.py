@@ -105,9 +105,9 @@ class PolicyAgent:
         _push(self._history, flat, self._fresh)
         for key in self.policy.config.image_keys:
             frames = np.asarray(obs[key])  # type: ignore[index]
-            history = self._images.setdefault(
-                key, np.zeros((self.num_envs, self.policy.config.n_obs_steps, *frames.shape[1:]), np.uint8)
-            )
+            if key not in self._images:
+                self._images[key] = np.zeros((self.num_envs, self.policy.config.n_obs_steps, *frames.shape[1:]), np.uint8)
+            history = self._images[key]
             if frames.shape != (self.num_envs, *history.shape[2:]):
                 raise ValueError(
                     f"{key} frames must be ({self.num_envs}, {', '.join(map(str, history.shape[2:]))}), got {frames.shape}"

@@ -43,7 +43,7 @@ class WindowDataset:
         for ep in episodes:
             o, a, m, w = _windows(ep.obs_array(obs_keys), ep.actions, ep.step_weights(), n_obs_steps, horizon)
             obs.append(o), actions.append(a), masks.append(m), weights.append(w)
-            frames.append(start + _window_steps(len(ep), n_obs_steps, horizon)[:, :n_obs_steps])
+            frames.append(start + _window_steps(len(ep), n_obs_steps, horizon)[:, :n_obs_steps].clip(0, len(ep) - 1))
             start += len(ep)
         keep = np.concatenate(weights) > 0
         if not keep.any():
@@ -77,16 +77,15 @@ def _frames(episode: Episode, key: str) -> np.ndarray:
 
 
 def _window_steps(length: int, n_obs: int, horizon: int) -> np.ndarray:
-    """(T, H): the step each slot of each window reads, edge-padded (the first / last step repeats)."""
+    """(T, H): the absolute step of each slot of each window, before edge padding."""
     offsets = np.arange(horizon) - (n_obs - 1)
-    return (np.arange(length)[:, None] + offsets[None, :]).clip(0, length - 1)
+    return np.arange(length)[:, None] + offsets[None, :]
 
 
 def _windows(obs: np.ndarray, actions: np.ndarray, weights: np.ndarray, n_obs: int, horizon: int):
     length = len(actions)
-    offsets = np.arange(horizon) - (n_obs - 1)
-    steps = np.arange(length)[:, None] + offsets[None, :]  # (T, H) absolute step of each window slot
-    clipped = _window_steps(length, n_obs, horizon)
+    steps = _window_steps(length, n_obs, horizon)
+    clipped = steps.clip(0, length - 1)  # edge padding repeats the first / last step
     window_obs = obs[clipped[:, :n_obs]].astype(np.float32)
     window_actions = actions[clipped].astype(np.float32)
     mask = ((steps >= 0) & (steps < length)).astype(np.float32)

@@ -103,7 +103,7 @@ class DiffusionPolicyConfig:
         first = episodes[0]
         images = settings.pop("image_keys", None)
         images = tuple(first.image_keys if images is None else images)
-        keys = tuple(settings.pop("obs_keys", None) or [k for k in first.obs_keys if k not in first.image_keys])
+        keys = tuple(settings.pop("obs_keys", None) or first.state_keys)
         obs_dim = first.obs_array(keys).shape[1]
         return cls(obs_dim=obs_dim, action_dim=first.actions.shape[1], obs_keys=keys, image_keys=images, **settings)
 
