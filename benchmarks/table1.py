@@ -62,6 +62,8 @@ COMMON: dict[str, Any] = {
 TASKS: dict[str, dict[str, Any]] = {
     "pick-place-wall-v3": {"max_episode_steps": 300},
     "push-wall-v3": {"max_episode_steps": 300},
+    # the slowest strategy (right, around the wall) succeeds in ~120 steps
+    "reach-wall-v3": {"max_episode_steps": 200},
     "Lift": {"max_episode_steps": 200},
     "Can": {"max_episode_steps": 300},
 }
