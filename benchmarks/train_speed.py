@@ -1,13 +1,18 @@
 """Training throughput of the reference policy's denoisers, side by side in one run.
 
 Options (all the ``paper`` chunking: 1 observation step, 20-action chunks, Lift's 19-d
-observation and 7-d action): the default U-Net (32-64-128) at batch 64 in float32 — the
-baseline — at batch 256, at batch 256 under bf16 autocast, and the MLP denoiser at batch 64
-and 256. Steps of all options are timed in turns (order reversed every other turn), so
-that load on this shared machine hits them alike; samples/s is batch ÷ median step time.
-Then each option trains from the same initialization on the same samples count
+observation and 7-d action): the default U-Net (32-64-128) at batch 64 in float32 with
+torch's default AdamW and gradient clipping (per-parameter kernels) — the baseline — and
+with the library's update (:func:`sime.diffusion.train.make_optimizer`, fused AdamW and
+foreach clipping), at batch 64, at batch 256, at batch 256 under bf16 autocast; the MLP
+denoiser likewise. A step is the one of :func:`sime.diffusion.train.train`: loss, backward,
+clip, AdamW, EMA. Steps of all options are timed in turns (order reversed every other
+turn), so that load on this shared machine hits them alike; samples/s is batch ÷ median
+step time. Then each option trains from the same initialization on the same samples count
 (``--samples``) of synthetic chunks, and its loss on a fixed held-out batch (fixed noise
-and timesteps) is recorded: a faster option must reach the same loss for equal samples.
+and timesteps) is recorded: a faster option must reach the same loss for equal samples, so
+``ratio`` is that of the fastest U-Net option whose held-out loss is within
+``LOSS_TOLERANCE`` of the baseline's.
 
     OMP_NUM_THREADS=1 python benchmarks/train_speed.py [--turns 15] [--samples 64000]
     # writes results/train_speed.json; about 10 minutes on one core
@@ -25,17 +30,23 @@ from pathlib import Path
 import torch
 
 from sime import DiffusionPolicy
+from sime.diffusion.train import TrainConfig, make_optimizer, update_ema
 
 OUT = Path(__file__).parent / "results" / "train_speed.json"
 SHAPE = dict(obs_dim=19, action_dim=7, n_obs_steps=1, horizon=20, n_action_steps=20)
+# name: (policy kwargs, batch, bf16 autocast, the library's fused update)
 OPTIONS = {
-    "unet_b64_fp32": ({}, 64, False),
-    "unet_b256_fp32": ({}, 256, False),
-    "unet_b256_bf16": ({}, 256, True),
-    "mlp_b64_fp32": ({"denoiser": "mlp"}, 64, False),
-    "mlp_b256_fp32": ({"denoiser": "mlp"}, 256, False),
+    "unet_b64_fp32": ({}, 64, False, False),
+    "unet_b64_fp32_fused": ({}, 64, False, True),
+    "unet_b256_fp32_fused": ({}, 256, False, True),
+    "unet_b256_bf16_fused": ({}, 256, True, True),
+    "mlp_b64_fp32": ({"denoiser": "mlp"}, 64, False, False),
+    "mlp_b64_fp32_fused": ({"denoiser": "mlp"}, 64, False, True),
+    "mlp_b256_fp32_fused": ({"denoiser": "mlp"}, 256, False, True),
 }
 BASELINE = "unet_b64_fp32"
+LOSS_TOLERANCE = 0.05  # relative: a held-out loss this close to the baseline's counts as the same curve
+CONFIG = TrainConfig(lr=3e-4, betas=(0.95, 0.999))
 
 
 def synthetic_data(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -48,12 +59,16 @@ def synthetic_data(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class Trainer:
-    def __init__(self, kwargs: dict, batch: int, bf16: bool, obs: torch.Tensor, actions: torch.Tensor):
+    def __init__(self, kwargs: dict, batch: int, bf16: bool, fused: bool, obs: torch.Tensor, actions: torch.Tensor):
         torch.manual_seed(0)
         self.policy = DiffusionPolicy(**SHAPE, **kwargs)
         self.policy.fit_normalizers(obs.flatten(0, 1), actions.flatten(0, 1))
-        self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=3e-4, betas=(0.95, 0.999))
-        self.batch, self.bf16, self.obs, self.actions = batch, bf16, obs, actions
+        self.ema = DiffusionPolicy(**SHAPE, **kwargs).requires_grad_(False)
+        self.ema.load_state_dict(self.policy.state_dict())
+        self.optimizer = make_optimizer(self.policy, CONFIG) if fused else torch.optim.AdamW(
+            self.policy.parameters(), lr=CONFIG.lr, betas=CONFIG.betas, weight_decay=CONFIG.weight_decay
+        )
+        self.batch, self.bf16, self.fused, self.obs, self.actions = batch, bf16, fused, obs, actions
         self.generator = torch.Generator().manual_seed(1)
 
     def step(self) -> float:
@@ -63,7 +78,10 @@ class Trainer:
             loss = self.policy.compute_loss(self.obs[index], self.actions[index], generator=self.generator)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        # the fused option's foreach clip and the baseline's per-parameter clip (torch's default)
+        torch.nn.utils.clip_grad_norm_(self.policy.parameters(), CONFIG.grad_clip, foreach=self.fused or None)
         self.optimizer.step()
+        update_ema(self.ema, self.policy, 0.999)
         return float(loss)
 
     @torch.no_grad()
@@ -78,7 +96,7 @@ def main() -> None:
     args = parser.parse_args()
     obs, actions = synthetic_data(20_000)
     test_obs, test_actions = synthetic_data(512, seed=1)
-    trainers = {name: Trainer(kw, b, bf16, obs, actions) for name, (kw, b, bf16) in OPTIONS.items()}
+    trainers = {name: Trainer(*option, obs, actions) for name, option in OPTIONS.items()}
     for trainer in trainers.values():
         trainer.step()
     times = {name: [] for name in trainers}
@@ -93,25 +111,30 @@ def main() -> None:
         rows[name] = {
             "batch": trainer.batch,
             "bf16": trainer.bf16,
+            "fused": trainer.fused,
             "step_ms": step_s * 1000,
             "samples_per_s": trainer.batch / step_s,
             "parameters": sum(p.numel() for p in trainer.policy.parameters()),
         }
-    for name, (kw, batch, bf16) in OPTIONS.items():
-        trainer = Trainer(kw, batch, bf16, obs, actions)
-        for _ in range(args.samples // batch):
+    for name, option in OPTIONS.items():
+        trainer = Trainer(*option, obs, actions)
+        for _ in range(args.samples // trainer.batch):
             trainer.step()
         rows[name]["held_out_loss"] = trainer.held_out_loss(test_obs, test_actions)
         print(name, json.dumps(rows[name]), flush=True)
-    base = rows[BASELINE]["samples_per_s"]
-    unet = max((n for n in rows if n.startswith("unet")), key=lambda n: rows[n]["samples_per_s"])
+    base, base_loss = rows[BASELINE]["samples_per_s"], rows[BASELINE]["held_out_loss"]
+    same_curve = [n for n in rows if n.startswith("unet") and rows[n]["held_out_loss"] <= base_loss * (1 + LOSS_TOLERANCE)]
+    unet = max(same_curve, key=lambda n: rows[n]["samples_per_s"])
     result = {
         "baseline": BASELINE,
         "baseline_samples_per_s": base,
         "best_unet": unet,
         "samples_per_s": rows[unet]["samples_per_s"],
         "ratio": rows[unet]["samples_per_s"] / base,
+        "same_loss_curve": same_curve,
+        "loss_tolerance": LOSS_TOLERANCE,
         "mlp_b64_ratio": rows["mlp_b64_fp32"]["samples_per_s"] / base,
+        "mlp_b64_fused_ratio": rows["mlp_b64_fp32_fused"]["samples_per_s"] / base,
         "samples_for_loss": args.samples,
         "turns": args.turns,
         "threads": torch.get_num_threads(),

@@ -78,6 +78,23 @@ def cosine_with_warmup(warmup: int, total: int):
     return factor
 
 
+def make_optimizer(policy: torch.nn.Module, config: TrainConfig) -> torch.optim.AdamW:
+    """AdamW over ``policy``'s parameters, fused: one kernel over every parameter instead of
+    several per parameter, which on a CPU makes a batch-64 step of the MLP denoiser 1.5x and
+    of the U-Net 1.14x faster at the same arithmetic (results/train_speed.json)."""
+    return torch.optim.AdamW(
+        policy.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay, fused=True
+    )
+
+
+def apply_gradients(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, loss: torch.Tensor, grad_clip: float) -> None:
+    """One update of :func:`train`: backward, clip the gradient norm, step."""
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip, foreach=True)
+    optimizer.step()
+
+
 def train(
     policy: DiffusionPolicy,
     dataset: WindowDataset,
@@ -100,7 +117,7 @@ def train(
     config = config or TrainConfig()
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay)
+    optimizer = make_optimizer(policy, config)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, cosine_with_warmup(config.warmup, config.iterations))
     ema = copy.deepcopy(policy).requires_grad_(False)
     step = 0
@@ -116,12 +133,9 @@ def train(
         obs, actions, weights, mask = dataset.batch(indices)
         with torch.autocast("cpu", torch.bfloat16, enabled=config.precision == "bf16"):
             loss = policy.compute_loss(obs, actions, weights, mask, generator=generator)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), config.grad_clip)
-        optimizer.step()
+        apply_gradients(policy, optimizer, loss, config.grad_clip)
         scheduler.step()
-        _update_ema(ema, policy, ema_decay(step, config.ema_power, config.ema_max_decay))
+        update_ema(ema, policy, ema_decay(step, config.ema_power, config.ema_max_decay))
         step += 1
         bar.update(1)
         if step % 50 == 0:
@@ -141,7 +155,8 @@ def snapshot_path(checkpoint: str | os.PathLike, step: int) -> Path:
 
 
 @torch.no_grad()
-def _update_ema(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+def update_ema(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    """ema ← decay · ema + (1 − decay) · model, over parameters."""
     ema_params = [p for p in ema.parameters()]
     params = [p.detach() for p in model.parameters()]
     torch._foreach_lerp_(ema_params, params, 1.0 - decay)
@@ -173,7 +188,10 @@ def _resume(path: Path, policy, ema, optimizer, scheduler, generator) -> int:
     _check_config(payload, policy.config, path)
     policy.load_state_dict(payload["model"])
     ema.load_state_dict(payload["ema"])
+    kernels = [{key: group[key] for key in ("fused", "foreach")} for group in optimizer.param_groups]
     optimizer.load_state_dict(payload["optimizer"])
+    for group, kernel in zip(optimizer.param_groups, kernels):
+        group.update(kernel)  # the kernel is this version's choice: an older checkpoint resumes fused too
     scheduler.load_state_dict(payload["lr_scheduler"])
     generator.set_state(payload["generator"])
     torch.set_rng_state(payload["torch_rng"])
