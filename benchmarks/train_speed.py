@@ -65,8 +65,10 @@ class Trainer:
         self.policy.fit_normalizers(obs.flatten(0, 1), actions.flatten(0, 1))
         self.ema = DiffusionPolicy(**SHAPE, **kwargs).requires_grad_(False)
         self.ema.load_state_dict(self.policy.state_dict())
-        self.optimizer = make_optimizer(self.policy, CONFIG) if fused else torch.optim.AdamW(
-            self.policy.parameters(), lr=CONFIG.lr, betas=CONFIG.betas, weight_decay=CONFIG.weight_decay
+        self.optimizer = (
+            make_optimizer(self.policy, CONFIG)
+            if fused
+            else torch.optim.AdamW(self.policy.parameters(), lr=CONFIG.lr, betas=CONFIG.betas, weight_decay=CONFIG.weight_decay)
         )
         self.batch, self.bf16, self.fused, self.obs, self.actions = batch, bf16, fused, obs, actions
         self.generator = torch.Generator().manual_seed(1)

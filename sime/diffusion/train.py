@@ -82,9 +82,7 @@ def make_optimizer(policy: torch.nn.Module, config: TrainConfig) -> torch.optim.
     """AdamW over ``policy``'s parameters, fused: one kernel over every parameter instead of
     several per parameter, which on a CPU makes a batch-64 step of the MLP denoiser 1.5x and
     of the U-Net 1.14x faster at the same arithmetic (results/train_speed.json)."""
-    return torch.optim.AdamW(
-        policy.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay, fused=True
-    )
+    return torch.optim.AdamW(policy.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay, fused=True)
 
 
 def apply_gradients(policy: torch.nn.Module, optimizer: torch.optim.Optimizer, loss: torch.Tensor, grad_clip: float) -> None:
