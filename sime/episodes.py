@@ -8,6 +8,20 @@ from typing import Any
 
 import numpy as np
 
+CAMERA_SUFFIX = "_image"  # robomimic's naming: camera ``agentview`` is observation key ``agentview_image``
+
+
+def camera_key(camera: str) -> str:
+    """The observation key of a camera's frames: ``agentview`` -> ``agentview_image``."""
+    return camera + CAMERA_SUFFIX
+
+
+def camera_of(key: str) -> str:
+    """The camera behind an observation key of frames: ``agentview_image`` -> ``agentview``."""
+    if not key.endswith(CAMERA_SUFFIX):
+        raise ValueError(f"{key!r} is not a camera key (<camera>{CAMERA_SUFFIX})")
+    return key.removesuffix(CAMERA_SUFFIX)
+
 
 @dataclasses.dataclass(eq=False)
 class Episode:

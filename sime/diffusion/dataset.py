@@ -37,8 +37,8 @@ class WindowDataset:
         if not episodes:
             raise ValueError("WindowDataset needs at least one episode")
         self.image_keys = tuple(image_keys)
-        if obs_keys is None and self.image_keys:
-            obs_keys = [k for k in episodes[0].obs_keys if k not in self.image_keys]
+        if obs_keys is None:  # camera frames are never state, whether or not this dataset holds them
+            obs_keys = episodes[0].state_keys
         obs, actions, masks, weights, frames, start = [], [], [], [], [], 0
         for ep in episodes:
             o, a, m, w = _windows(ep.obs_array(obs_keys), ep.actions, ep.step_weights(), n_obs_steps, horizon)

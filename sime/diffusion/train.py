@@ -15,6 +15,7 @@ from tqdm.auto import tqdm
 
 from sime.diffusion.dataset import WindowDataset
 from sime.diffusion.policy import DiffusionPolicy, DiffusionPolicyConfig, describe_mismatch
+from sime.episodes import camera_of
 
 
 @dataclasses.dataclass
@@ -225,7 +226,7 @@ def camera_metadata(episodes: Sequence[Any], config: DiffusionPolicyConfig) -> d
     if not config.image_keys:
         return {}
     first = episodes[0].observations[config.image_keys[0]]
-    return {"cameras": [k.removesuffix("_image") for k in config.image_keys], "image_size": int(first.shape[1])}
+    return {"cameras": [camera_of(k) for k in config.image_keys], "image_size": int(first.shape[1])}
 
 
 def _load(path: Path) -> dict[str, Any]:

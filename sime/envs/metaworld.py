@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from sime.envs.rendering import fast_offscreen
+from sime.episodes import camera_key
 
 MAX_EPISODE_STEPS = 500
 # Meta-World's corner cameras look at the table upside down; these are turned the right way up.
@@ -71,7 +72,7 @@ class MetaWorldEnv(gym.Env):
         self.cameras, self._renderer = cameras, None
         if cameras:
             self._renderer = _Cameras(self._mw.model, self._mw.data, image_size, cameras)
-            images = {f"{c}_image": gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in cameras}
+            images = {camera_key(c): gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in cameras}
             self.observation_space = gym.spaces.Dict({"obs": state_space, **images})
         else:
             self.observation_space = state_space
@@ -128,7 +129,7 @@ class MetaWorldEnv(gym.Env):
         images = {}
         for camera in self.cameras:
             image = self._renderer.render(camera)
-            images[f"{camera}_image"] = np.ascontiguousarray(image[::-1, ::-1] if camera in INVERTED_CAMERAS else image)
+            images[camera_key(camera)] = np.ascontiguousarray(image[::-1, ::-1] if camera in INVERTED_CAMERAS else image)
         return {"obs": state, **images}
 
     def close(self) -> None:

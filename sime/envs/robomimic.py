@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from sime.envs.rendering import fast_offscreen
+from sime.episodes import camera_key
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,11 +46,6 @@ def low_dim_keys(task: str) -> tuple[str, ...]:
     """robomimic's low-dim observation keys for a task, in robomimic's order."""
     robots = len(TASKS[task].robots)
     return tuple(f"robot{r}_{k}" for r in range(robots) for k in ROBOT_KEYS) + ("object",)
-
-
-def image_key(camera: str) -> str:
-    """robomimic's observation key of a camera: ``agentview`` -> ``agentview_image``."""
-    return f"{camera}_image"
 
 
 def fast_rendering(sim) -> None:
@@ -112,8 +108,8 @@ class RobomimicEnv(gym.Env):
         self.spec_ = TASKS[task]
         self.terminate_on_success = terminate_on_success
         self.cameras = tuple(cameras)
-        self._image_keys = frozenset(image_key(c) for c in self.cameras)
-        self.obs_keys = tuple(obs_keys or low_dim_keys(task) + tuple(image_key(c) for c in self.cameras))
+        self._image_keys = frozenset(camera_key(c) for c in self.cameras)
+        self.obs_keys = tuple(obs_keys or low_dim_keys(task) + tuple(camera_key(c) for c in self.cameras))
         camera_kwargs = (
             dict(camera_names=list(self.cameras), camera_heights=image_size, camera_widths=image_size) if cameras else {}
         )
