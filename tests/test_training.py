@@ -28,7 +28,8 @@ def test_windows_pad_edges_and_mask_the_padding():
         WindowDataset([ep.replace(weights=np.zeros(5))], 2, 4)
 
 
-def test_kill_and_resume_matches_an_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("older_checkpoint", [False, True])
+def test_kill_and_resume_matches_an_uninterrupted_run(tmp_path, older_checkpoint):
     data = WindowDataset(two_mode_episodes(20, seed=1), n_obs_steps=2, horizon=8)
     cfg = TrainConfig(iterations=30, batch_size=16, seed=3, checkpoint_every=10)
     torch.manual_seed(0)
@@ -52,10 +53,15 @@ def test_kill_and_resume_matches_an_uninterrupted_run(tmp_path):
     policy.compute_loss = dies_at_step_17
     with pytest.raises(Interrupt):
         train(policy, data, cfg, ckpt, progress=False)
-    assert torch.load(ckpt, weights_only=False)["step"] == 10
+    payload = torch.load(ckpt, weights_only=False)
+    assert payload["step"] == 10
+    if older_checkpoint:  # written before the update was fused: it must resume fused all the same
+        payload["optimizer"]["param_groups"][0]["fused"] = None
+        torch.save(payload, ckpt)
     resumed = train(DiffusionPolicy(**SMALL), data, cfg, ckpt, progress=False)
     for k, v in reference.state_dict().items():
         assert torch.allclose(v, resumed.state_dict()[k], atol=1e-6), k
+    assert torch.load(ckpt, weights_only=False)["optimizer"]["param_groups"][0]["fused"] is True
 
 
 def test_weighted_loss_ignores_zero_weight_samples():
