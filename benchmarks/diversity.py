@@ -24,6 +24,10 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
     OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --denoiser mlp --states 30 --max-episode-steps 200 \
         --curve 20000,40000,60000 --settings none,modal_raw0.01_annealed,modal_norm0.1_annealed,ddim,action
     # the 20k rows: the same with --iterations 20000 (curve 10000,20000)
+    # the premise on the π0 that Table I improves (its reach-wall unit, seed 0), 100 states:
+    OMP_NUM_THREADS=1 python benchmarks/diversity.py reach-wall-v3 --max-episode-steps 200 \
+        --pi0 runs/table1/reach-wall-v3_seed0/seed0/round0/init/policy.pt \
+        --settings none,ddim,action,modal_norm0.1_annealed,modal_norm0.1_reversed,modal_norm0.3_annealed,modal_norm0.03_annealed
     python benchmarks/diversity.py --report     # rebuild the plots and table.txt from summary.json
 """
 
@@ -64,14 +68,16 @@ def exploration_settings() -> dict[str, Exploration]:
             settings[f"modal_raw{sigma}_{schedule}"] = Exploration("modal", sigma, schedule, noise_units="raw")
     # σ on the normalized conditioning: the same share of every dimension's range, where raw σ
     # gives near-constant dimensions (gripper width, table height) almost their whole range
-    settings["modal_norm0.1_annealed"] = Exploration("modal", 0.1, "annealed", noise_units="normalized")
+    for sigma in (0.03, 0.1, 0.3):
+        for schedule in ("annealed", "reversed"):
+            settings[f"modal_norm{sigma}_{schedule}"] = Exploration("modal", sigma, schedule, noise_units="normalized")
     return settings
 
 
 class Study:
     def __init__(self, args: argparse.Namespace):
         self.args = args
-        self.name = run_name(args.task, args.demo_strategies, args.denoiser, args.iterations)
+        self.name = run_name(args.task, args.demo_strategies, args.denoiser, args.iterations, args.pi0)
         self.work = Path("runs/diversity") / self.name
         self.work.mkdir(parents=True, exist_ok=True)
         policy = {"denoiser": args.denoiser} if args.denoiser != "unet" else {}
@@ -94,6 +100,8 @@ class Study:
         return read_hdf5(path)
 
     def policy(self) -> Path:
+        if self.args.pi0 != OWN:
+            return Path(self.args.pi0)
         path = self.work / "pi0.pt"
         done = path.exists() and torch.load(path, weights_only=False)["step"] >= self.config.train.iterations
         if not done:
@@ -173,13 +181,14 @@ class Study:
                 "denoiser": self.args.denoiser,
                 "demos": self.config.demos,
                 "train_steps": self.config.train.iterations,
+                "pi0": self.args.pi0,
             }
             add_summary(record)
             print(json.dumps({k: v for k, v in record.items() if k != "exploration"}), flush=True)
         if self.envs is not None:
             self.envs.close()
         if self.args.settings:
-            plot(self.args.task, self.args.demo_strategies, self.args.denoiser, self.config.train.iterations)
+            plot(self.args.task, self.args.demo_strategies, self.args.denoiser, self.config.train.iterations, self.args.pi0)
         write_table()
 
     def record(self, fields: dict) -> None:
@@ -190,23 +199,28 @@ class Study:
         path.write_text(json.dumps(data, indent=2))
 
 
-RUN_KEY = ("task", "demo_strategies", "denoiser", "train_steps")
+RUN_KEY = ("task", "demo_strategies", "denoiser", "train_steps", "pi0")
+OWN = "own"  # π0 trained by this study, not given with --pi0
 
 
-def run_name(task: str, demo_strategies: str, denoiser: str, train_steps: int) -> str:
-    return f"{task}_{demo_strategies}_{denoiser}_{train_steps // 1000}k"
+def run_key(record: dict) -> tuple:
+    return tuple(record.get(k, OWN) for k in RUN_KEY)  # records before --pi0 existed studied their own π0
+
+
+def run_name(task: str, demo_strategies: str, denoiser: str, train_steps: int, pi0: str = OWN) -> str:
+    name = f"{task}_{demo_strategies}_{denoiser}_{train_steps // 1000}k"
+    return name if pi0 == OWN else name + "_" + "-".join(Path(pi0).with_suffix("").parts[-6:])
 
 
 def add_summary(record: dict) -> None:
     path = OUT / "summary.json"
     rows = json.loads(path.read_text()) if path.exists() else []
-    key = (*RUN_KEY, "setting")
-    rows = [r for r in rows if [r[k] for k in key] != [record[k] for k in key]] + [record]
+    rows = [r for r in rows if (run_key(r), r["setting"]) != (run_key(record), record["setting"])] + [record]
     OUT.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rows, indent=2))
 
 
-def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int) -> None:
+def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int, pi0: str = OWN) -> None:
     """Per setting, the histogram of successes per state; a bar chart of the shares beside it."""
     import matplotlib
 
@@ -216,7 +230,7 @@ def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int) -> No
     rows = [
         r
         for r in json.loads((OUT / "summary.json").read_text())
-        if [r[k] for k in RUN_KEY] == [task, demo_strategies, denoiser, train_steps]
+        if run_key(r) == (task, demo_strategies, denoiser, train_steps, pi0)
     ]
     order = list(exploration_settings())
     rows.sort(key=lambda r: order.index(r["setting"]) if r["setting"] in order else len(order))
@@ -241,7 +255,7 @@ def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int) -> No
         fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(OUT / f"{run_name(task, demo_strategies, denoiser, train_steps)}.png", dpi=110)
+    fig.savefig(OUT / f"{run_name(task, demo_strategies, denoiser, train_steps, pi0)}.png", dpi=110)
     plt.close(fig)
 
 
@@ -249,19 +263,21 @@ def write_table() -> str:
     """``results/diversity/table.txt``: every record, one line each, beside the paper's figure."""
     rows = json.loads((OUT / "summary.json").read_text())
     order = list(exploration_settings())
-    rows.sort(key=lambda r: (*(r[k] for k in RUN_KEY), order.index(r["setting"]) if r["setting"] in order else 99))
+    rows.sort(key=lambda r: (*run_key(r), order.index(r["setting"]) if r["setting"] in order else 99))
     lines = [
         "paper (Can-20, 10 trials): all-or-nothing 0.91 without exploration, 0.44 with SIME",
         f"{'task':<19} {'demos':<9} {'π0':<9} {'setting':<24} {'states':>6} {'SR':>6} {'all/none':>8} {'if indep.':>9} "
         f"{'never':>6} {'ICC':>6}",
     ]
     for r in rows:
-        pi0 = f"{r['denoiser']} {r['train_steps'] // 1000}k"
+        pi0 = f"{r['denoiser']} {r['train_steps'] // 1000}k" + ("*" if r.get("pi0", OWN) != OWN else "")
         lines.append(
             f"{r['task']:<19} {r['demo_strategies']:<9} {pi0:<9} {r['setting']:<24} {r['states']:>3}x{r['trials']:<2} "
             f"{r['success_rate']:>6.3f} {r['all_or_nothing']:>8.3f} {r['all_or_nothing_if_independent']:>9.3f} "
             f"{r['never_solved']:>6.3f} {r['icc']:>6.3f}"
         )
+    given = sorted({r["pi0"] for r in rows if r.get("pi0", OWN) != OWN})
+    lines += [f"* π0 given with --pi0: {path}" for path in given]
     text = "\n".join(lines) + "\n"
     (OUT / "table.txt").write_text(text)
     return text
@@ -270,7 +286,7 @@ def write_table() -> str:
 def report() -> None:
     """Rebuild every plot and the table from ``summary.json``."""
     rows = json.loads((OUT / "summary.json").read_text())
-    for run in sorted({tuple(r[k] for k in RUN_KEY) for r in rows}):
+    for run in sorted({run_key(r) for r in rows}):
         plot(*run)
     print(write_table(), end="")
 
@@ -298,12 +314,21 @@ def main() -> None:
     parser.add_argument("--curve-trials", type=int, default=2)
     parser.add_argument("--max-episode-steps", type=int, default=None, help="default: the protocol's limit")
     parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument(
+        "--pi0",
+        default=OWN,
+        help="study this trained checkpoint instead of training one, e.g. a Table I unit's "
+        "runs/table1/<task>_seed0/seed0/round0/init/policy.pt, the π0 that the table improves",
+    )
     args = parser.parse_args()
     unknown = set(args.settings) - set(settings)
     if unknown:
         parser.error(f"unknown settings {sorted(unknown)}; choose from {settings}")
     if args.max_episode_steps is None:
         args.max_episode_steps = paper_config(args.task).max_episode_steps
+    if args.pi0 != OWN:  # its own training length and denoiser label the study
+        payload = torch.load(args.pi0, weights_only=False, map_location="cpu")
+        args.iterations, args.denoiser = int(payload["step"]), payload["policy_config"].get("denoiser", "unet")
     if args.iterations is None:
         args.iterations = paper_config(args.task).train.iterations
     Study(args).run()
