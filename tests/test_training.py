@@ -108,3 +108,17 @@ def test_bf16_training_learns_like_fp32_and_keeps_fp32_weights():
     assert losses["bf16"] < 0.5 * start and losses["bf16"] < 1.5 * losses["fp32"], (start, losses)
     with pytest.raises(ValueError, match="'fp16'"):
         TrainConfig(precision="fp16")
+
+
+def test_train_runs_on_the_device_it_is_given_and_refuses_one_it_lacks():
+    data = WindowDataset(two_mode_episodes(4, seed=1), n_obs_steps=2, horizon=8)
+    with pytest.raises(ValueError, match="device must name a torch device.*'gpu'"):
+        TrainConfig(device="gpu")
+    missing = "cuda:7" if torch.cuda.device_count() < 8 else None
+    if missing:
+        with pytest.raises(ValueError, match="train.device 'cuda:7' is not available"):
+            train(DiffusionPolicy(**SMALL), data, TrainConfig(iterations=1, device=missing), progress=False)
+    cfg = TrainConfig(iterations=3, batch_size=4, device="cpu")
+    torch.manual_seed(0)
+    ema = train(DiffusionPolicy(**SMALL), data, cfg, progress=False)
+    assert next(ema.parameters()).device.type == "cpu"

@@ -118,7 +118,7 @@ class MinMaxNormalizer(nn.Module):
 
     @torch.no_grad()
     def fit(self, data: torch.Tensor, eps: float = 1e-4) -> MinMaxNormalizer:
-        data = data.reshape(-1, data.shape[-1]).float()
+        data = data.reshape(-1, data.shape[-1]).float().to(self.scale.device)
         low, high = data.min(0).values, data.max(0).values
         span = high - low
         constant = span < eps
@@ -276,8 +276,9 @@ class DiffusionPolicy(nn.Module):
         """ε-MSE on normalized data, weighted per window (paper, Eq. 3; with weights, the intra-demo weighted loss of Method)."""
         cond = self.encode(obs)
         x0 = self.action_normalizer.normalize(actions)
-        noise = torch.randn(x0.shape, generator=generator, dtype=x0.dtype)
-        k = torch.randint(0, self.config.num_train_timesteps, (x0.shape[0],), generator=generator)
+        # drawn on the CPU, whatever the device, so that a seed means the same noise everywhere
+        noise = torch.randn(x0.shape, generator=generator, dtype=x0.dtype).to(x0.device)
+        k = torch.randint(0, self.config.num_train_timesteps, (x0.shape[0],), generator=generator).to(x0.device)
         pred = self.model(self.scheduler.add_noise(x0, noise, k), k, global_cond=cond)
         err = (pred - noise).pow(2).mean(-1)  # (B, H)
         if action_mask is not None:

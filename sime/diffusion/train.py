@@ -34,8 +34,11 @@ class TrainConfig:
         ema_max_decay: cap of the EMA decay.
         seed: seed of batch sampling and diffusion noise.
         checkpoint_every: steps between checkpoints (a killed run resumes from the last).
-        precision: fp32, or bf16: forward and backward under CPU bf16 autocast (weights and
-            optimizer stay fp32); 2.4x faster for the image encoder here (results/image_speed.json).
+        precision: fp32, or bf16: forward and backward under bf16 autocast (weights and
+            optimizer stay fp32); 2.4x faster for the image encoder on this CPU (results/image_speed.json).
+        device: where the gradient steps run (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"mps"``).
+            Batches and diffusion noise are still drawn on the CPU from ``seed``, so a run sees
+            the same data on every device; the returned EMA policy is on the CPU, where rollouts run.
     """
 
     iterations: int = 2000
@@ -50,9 +53,14 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 500
     precision: Literal["fp32", "bf16"] = "fp32"
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         self.betas = tuple(self.betas)
+        try:
+            torch.device(self.device)
+        except RuntimeError as err:
+            raise ValueError(f"device must name a torch device such as 'cpu' or 'cuda:0', got {self.device!r}") from err
         if self.precision not in ("fp32", "bf16"):
             raise ValueError(f"precision must be 'fp32' or 'bf16', got {self.precision!r}")
         if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
@@ -114,8 +122,10 @@ def train(
     in the checkpoint, for :func:`checkpoint_metadata`. ``desc`` labels the progress bar.
     """
     config = config or TrainConfig()
+    device = training_device(config.device)
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
+    policy.to(device)
     optimizer = make_optimizer(policy, config)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, cosine_with_warmup(config.warmup, config.iterations))
     ema = copy.deepcopy(policy).requires_grad_(False)
@@ -129,8 +139,8 @@ def train(
     bar = tqdm(total=config.iterations, initial=step, desc=desc, disable=not progress)
     while step < config.iterations:
         indices = torch.randint(0, len(dataset), (config.batch_size,), generator=generator)
-        obs, actions, weights, mask = dataset.batch(indices)
-        with torch.autocast("cpu", torch.bfloat16, enabled=config.precision == "bf16"):
+        obs, actions, weights, mask = _to(dataset.batch(indices), device)
+        with torch.autocast(device.type, torch.bfloat16, enabled=config.precision == "bf16"):
             loss = policy.compute_loss(obs, actions, weights, mask, generator=generator)
         apply_gradients(policy, optimizer, loss, config.grad_clip)
         scheduler.step()
@@ -144,7 +154,25 @@ def train(
         if checkpoint is not None and step in snapshots:
             save_checkpoint(snapshot_path(checkpoint, step), policy, ema, optimizer, scheduler, generator, step, config, metadata)
     bar.close()
-    return ema.eval()
+    return ema.cpu().eval()
+
+
+def training_device(name: str) -> torch.device:
+    """``name`` as a torch device, refused with its name when this machine has no such device."""
+    device = torch.device(name)
+    available = {"cpu": True, "cuda": torch.cuda.is_available(), "mps": torch.backends.mps.is_available()}
+    if not available.get(device.type, False) or (device.type == "cuda" and (device.index or 0) >= torch.cuda.device_count()):
+        raise ValueError(f"train.device {name!r} is not available on this machine; use 'cpu' or a device it has")
+    return device
+
+
+def _to(batch, device: torch.device):
+    """A batch (tensors, or a mapping of them for an image policy) on ``device``."""
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, dict):
+        return {key: _to(value, device) for key, value in batch.items()}
+    return tuple(_to(value, device) for value in batch)
 
 
 def snapshot_path(checkpoint: str | os.PathLike, step: int) -> Path:
