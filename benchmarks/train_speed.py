@@ -30,7 +30,7 @@ from pathlib import Path
 import torch
 
 from sime import DiffusionPolicy
-from sime.diffusion.train import TrainConfig, make_optimizer, update_ema
+from sime.diffusion.train import TrainConfig, apply_gradients, make_optimizer, update_ema
 
 OUT = Path(__file__).parent / "results" / "train_speed.json"
 SHAPE = dict(obs_dim=19, action_dim=7, n_obs_steps=1, horizon=20, n_action_steps=20)
@@ -78,11 +78,13 @@ class Trainer:
         autocast = torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16 else contextlib.nullcontext()
         with autocast:
             loss = self.policy.compute_loss(self.obs[index], self.actions[index], generator=self.generator)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        # the fused option's foreach clip and the baseline's per-parameter clip (torch's default)
-        torch.nn.utils.clip_grad_norm_(self.policy.parameters(), CONFIG.grad_clip, foreach=self.fused or None)
-        self.optimizer.step()
+        if self.fused:  # the library's own update
+            apply_gradients(self.policy, self.optimizer, loss, CONFIG.grad_clip)
+        else:  # torch's defaults: per-parameter AdamW and clipping
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.policy.parameters(), CONFIG.grad_clip)
+            self.optimizer.step()
         update_ema(self.ema, self.policy, 0.999)
         return float(loss)
 
