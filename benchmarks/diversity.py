@@ -45,7 +45,7 @@ import torch
 
 from sime.config import DemoStrategies
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
-from sime.diffusion.train import snapshot_path
+from sime.diffusion.train import checkpoint_metadata, snapshot_path
 from sime.envs import rollout_env_factory
 from sime.envs.demos import write_demos
 from sime.loop import EVAL_SEED, collection_seed
@@ -103,7 +103,7 @@ class Study:
         if self.args.pi0 != OWN:
             return Path(self.args.pi0)
         path = self.work / "pi0.pt"
-        done = path.exists() and torch.load(path, weights_only=False)["step"] >= self.config.train.iterations
+        done = path.exists() and checkpoint_metadata(path)["step"] >= self.config.train.iterations
         if not done:
             demos = self.demos()
             config = DiffusionPolicyConfig.for_episodes(demos, **self.config.policy)
@@ -269,15 +269,15 @@ def write_table() -> str:
         f"{'task':<19} {'demos':<9} {'π0':<9} {'setting':<24} {'states':>6} {'SR':>6} {'all/none':>8} {'if indep.':>9} "
         f"{'never':>6} {'ICC':>6}",
     ]
+    given = {r["pi0"] for r in rows if run_key(r)[-1] != OWN}
     for r in rows:
-        pi0 = f"{r['denoiser']} {r['train_steps'] // 1000}k" + ("*" if r.get("pi0", OWN) != OWN else "")
+        pi0 = f"{r['denoiser']} {r['train_steps'] // 1000}k" + ("*" if run_key(r)[-1] != OWN else "")
         lines.append(
             f"{r['task']:<19} {r['demo_strategies']:<9} {pi0:<9} {r['setting']:<24} {r['states']:>3}x{r['trials']:<2} "
             f"{r['success_rate']:>6.3f} {r['all_or_nothing']:>8.3f} {r['all_or_nothing_if_independent']:>9.3f} "
             f"{r['never_solved']:>6.3f} {r['icc']:>6.3f}"
         )
-    given = sorted({r["pi0"] for r in rows if r.get("pi0", OWN) != OWN})
-    lines += [f"* π0 given with --pi0: {path}" for path in given]
+    lines += [f"* π0 given with --pi0: {path}" for path in sorted(given)]
     text = "\n".join(lines) + "\n"
     (OUT / "table.txt").write_text(text)
     return text
@@ -327,8 +327,8 @@ def main() -> None:
     if args.max_episode_steps is None:
         args.max_episode_steps = paper_config(args.task).max_episode_steps
     if args.pi0 != OWN:  # its own training length and denoiser label the study
-        payload = torch.load(args.pi0, weights_only=False, map_location="cpu")
-        args.iterations, args.denoiser = int(payload["step"]), payload["policy_config"].get("denoiser", "unet")
+        trained = checkpoint_metadata(args.pi0)
+        args.iterations, args.denoiser = trained["step"], trained["denoiser"]
     if args.iterations is None:
         args.iterations = paper_config(args.task).train.iterations
     Study(args).run()

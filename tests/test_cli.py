@@ -115,7 +115,7 @@ def test_train_reads_the_task_keys_of_a_full_robomimic_file_and_eval_checks_the_
     ckpt = tmp_path / "p.pt"
     assert main(["train", str(tmp_path / "lift.hdf5"), "-o", str(ckpt), "--iterations", "2", "--policy", TINY]) == 0
     meta = checkpoint_metadata(ckpt)
-    assert meta["task"] == "Lift" and list(meta["obs_keys"]) == keys
+    assert meta["task"] == "Lift" and list(meta["obs_keys"]) == keys and meta["denoiser"] == "unet"
     capsys.readouterr()
     assert main(["train", str(tmp_path / "lift.hdf5"), "-o", str(ckpt), "--iterations", "1"]) == 0
     assert "already trained for 2 iterations (asked: 1); nothing to do" in capsys.readouterr().out

@@ -238,12 +238,14 @@ def load_policy(path: str | os.PathLike, config: DiffusionPolicyConfig | None = 
 
 def checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """What a checkpoint records besides weights: ``step``, the ``train`` settings, the policy's
-    ``obs_keys``, and the ``metadata`` it was trained with (``task`` for sime's own)."""
+    ``obs_keys`` and ``denoiser``, and the ``metadata`` it was trained with (``task`` for sime's own)."""
     payload = _load(Path(path))
+    policy = DiffusionPolicyConfig(**payload["policy_config"])
     return {
         "step": int(payload["step"]),
         "train": payload["train_config"],
-        "obs_keys": payload["policy_config"].get("obs_keys"),
+        "obs_keys": policy.obs_keys,
+        "denoiser": policy.denoiser,
         **payload.get("metadata", {}),
     }
 
