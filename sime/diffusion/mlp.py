@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sime.diffusion.unet import SinusoidalStepEmbedding, step_and_global_conditioning
+from sime.diffusion.unet import step_and_global_conditioning, step_encoder
 
 
 class FiLMResidualBlock(nn.Module):
@@ -48,12 +48,7 @@ class MLPDenoiser(nn.Module):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         self.action_dim, self.horizon, self.global_cond_dim = action_dim, horizon, global_cond_dim
-        self.step_encoder = nn.Sequential(
-            SinusoidalStepEmbedding(step_embed_dim),
-            nn.Linear(step_embed_dim, 2 * step_embed_dim),
-            nn.Mish(),
-            nn.Linear(2 * step_embed_dim, step_embed_dim),
-        )
+        self.step_encoder = step_encoder(step_embed_dim, expansion=2)
         cond_dim = step_embed_dim + global_cond_dim
         self.input = nn.Linear(horizon * action_dim + cond_dim, width)
         self.blocks = nn.ModuleList(FiLMResidualBlock(width, cond_dim) for _ in range(depth))

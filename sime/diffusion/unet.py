@@ -30,6 +30,13 @@ class SinusoidalStepEmbedding(nn.Module):
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
+def step_encoder(dim: int, expansion: int) -> nn.Sequential:
+    """The denoising step k as a learned ``dim`` vector: sinusoids, then an MLP ``expansion`` times wider."""
+    return nn.Sequential(
+        SinusoidalStepEmbedding(dim), nn.Linear(dim, expansion * dim), nn.Mish(), nn.Linear(expansion * dim, dim)
+    )
+
+
 def step_and_global_conditioning(
     step_encoder: nn.Module,
     sample: torch.Tensor,
@@ -126,12 +133,7 @@ class ConditionalUnet1D(nn.Module):
         bad = [d for d in down_dims if d % n_groups]
         if bad:
             raise ValueError(f"every down_dims entry must be divisible by n_groups={n_groups}, got {bad}")
-        self.diffusion_step_encoder = nn.Sequential(
-            SinusoidalStepEmbedding(step_embed_dim),
-            nn.Linear(step_embed_dim, 4 * step_embed_dim),
-            nn.Mish(),
-            nn.Linear(4 * step_embed_dim, step_embed_dim),
-        )
+        self.diffusion_step_encoder = step_encoder(step_embed_dim, expansion=4)
         cond_dim = step_embed_dim + global_cond_dim
         dims = [action_dim, *down_dims]
         levels = list(zip(dims[:-1], dims[1:]))
