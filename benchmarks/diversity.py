@@ -45,7 +45,7 @@ import torch
 
 from sime.config import DemoStrategies
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
-from sime.diffusion.train import checkpoint_metadata, snapshot_path
+from sime.diffusion.train import checkpoint_metadata, snapshot_path, trained_steps
 from sime.envs import rollout_env_factory
 from sime.envs.demos import write_demos
 from sime.loop import EVAL_SEED, collection_seed
@@ -103,7 +103,7 @@ class Study:
         if self.args.pi0 != OWN:
             return Path(self.args.pi0)
         path = self.work / "pi0.pt"
-        done = path.exists() and checkpoint_metadata(path)["step"] >= self.config.train.iterations
+        done = trained_steps(path) >= self.config.train.iterations
         if not done:
             demos = self.demos()
             config = DiffusionPolicyConfig.for_episodes(demos, **self.config.policy)

@@ -22,7 +22,7 @@ import torch
 
 from sime.config import ARMS, ImproveConfig, differences
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
-from sime.diffusion.train import camera_metadata, checkpoint_metadata
+from sime.diffusion.train import camera_metadata, trained_steps
 from sime.episodes import Episode
 from sime.metrics import success_summary
 from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
@@ -106,7 +106,7 @@ class ImproveRun:
     def policy(self, seed: int, round_: int, arm: str, data: Sequence[Episode], init: Path | None) -> Path:
         """Train (or resume, or reuse) the policy of (seed, round, arm) on ``data``."""
         path = self.out / f"seed{seed}" / f"round{round_}" / arm / "policy.pt"
-        if path.exists() and checkpoint_metadata(path)["step"] >= self.config.train.iterations:
+        if trained_steps(path) >= self.config.train.iterations:
             return path
         config = DiffusionPolicyConfig.for_episodes(data, **self.config.policy)
         dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys)

@@ -232,7 +232,7 @@ def write_report(run: str | Path) -> str:
 def run_status(run: str | Path) -> str:
     """What a run folder holds and how far it got: per seed, round and arm, each artifact done or not."""
     from sime.config import ImproveConfig
-    from sime.diffusion.train import checkpoint_metadata
+    from sime.diffusion.train import trained_steps
 
     run = Path(run)
     if not (run / "config.json").exists():
@@ -244,9 +244,7 @@ def run_status(run: str | Path) -> str:
     ]
 
     def policy(folder: Path) -> str:
-        path = folder / "policy.pt"
-        step = checkpoint_metadata(path)["step"] if path.exists() else 0
-        return f"policy {step}/{cfg.train.iterations} steps"
+        return f"policy {trained_steps(folder / 'policy.pt')}/{cfg.train.iterations} steps"
 
     def episodes(folder: Path, name: str, states: int, attempts: int) -> str:
         return f"{name} {count_episodes(folder / f'{name}.hdf5')}/{states * attempts}"

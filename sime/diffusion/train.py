@@ -250,6 +250,11 @@ def checkpoint_metadata(path: str | os.PathLike) -> dict[str, Any]:
     }
 
 
+def trained_steps(path: str | os.PathLike) -> int:
+    """Gradient steps the checkpoint at ``path`` has taken; 0 where there is none yet."""
+    return checkpoint_metadata(path)["step"] if Path(path).exists() else 0
+
+
 def camera_metadata(episodes: Sequence[Any], config: DiffusionPolicyConfig) -> dict[str, Any]:
     """What an image policy's checkpoint records so that its envs can be made again: the
     ``cameras`` behind its ``<camera>_image`` keys and their ``image_size``; {} for low-dim."""
