@@ -8,7 +8,7 @@ of its task and seed what it cannot change: the demos and π0 with its evaluatio
 runs in ``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again;
 finished variants go to ``results/ablations/units/``. ``--report`` writes
 ``results/ablations/{selection,ablation}.{txt,json}`` with the paper's Can-20 gains beside
-ours, and ``rounds.png``.
+ours, and ``rounds.{txt,json,png}``.
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0          # first
     OMP_NUM_THREADS=1 python benchmarks/ablations.py pick-place-wall-v3 selection_random --seed 0
@@ -16,7 +16,13 @@ ours, and ``rounds.png``.
 
 Cost on 2 cores with the MLP denoiser: a selection or ablation variant is one collection,
 one 60k-step training and two evaluations (about 50 min for pick-place-wall); ``rounds5``
-is eight more trainings (about 5 h per seed).
+is four more rounds of both arms (about 70 min a round, 4.5 h per seed). It outlives a
+session, so it can be committed round by round: the run folder's results.json is rewritten
+after every round, and
+
+    python benchmarks/ablations.py pick-place-wall-v3 rounds5 --seed 0 --save-progress
+
+copies the rounds done so far into ``results/ablations/units/`` for ``--report``.
 """
 
 from __future__ import annotations
@@ -59,7 +65,9 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_sigma0.3": ({"exploration": {**SIGMA, "noise_scale": 0.3, "schedule": "annealed"}}, None),
     "ablation_sime": ({}, 0.108),  # Table I's SIME arm itself
 }
-ROUNDS = {"rounds5": ({"rounds": 5}, None)}
+# Rounds 2-5 skip the in-sample evaluation (about a fifth of a round's cost); rounds 0 and 1,
+# taken from Table I, keep theirs.
+ROUNDS = {"rounds5": ({"rounds": 5, "in_sample_eval": False}, None)}
 VARIANTS = {**SELECTION, **ABLATION, **ROUNDS}
 SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
 
@@ -87,9 +95,26 @@ def run_variant(task: str, seed: int, variant: str) -> Path:
     copy_missing(base, run, shared_paths(seed, variant), f"run benchmarks/table1.py {task} --seed {seed} first")
     start = time.time()
     results = run_improve(variant_config(task, seed, variant), run)
+    return write_unit(task, seed, variant, {"wall_s": time.time() - start, "finished": True, "results": results})
+
+
+def save_progress(task: str, seed: int, variant: str) -> Path:
+    """Store the rounds an unfinished rounds variant has done (its run folder's results.json,
+    rewritten after every round), so that a variant longer than a session can be committed
+    round by round; the finished run overwrites it."""
+    if variant not in ROUNDS:
+        raise SystemExit(f"--save-progress is for the rounds variants {sorted(ROUNDS)}, not {variant!r}")
+    saved = RUNS / f"{task}_seed{seed}_{variant}" / "results.json"
+    if not saved.exists():
+        raise SystemExit(f"{saved} does not exist yet: the run has not finished a round")
+    results = json.loads(saved.read_text())
+    return write_unit(task, seed, variant, {"wall_s": None, "finished": "summary" in results, "results": results})
+
+
+def write_unit(task: str, seed: int, variant: str, unit: dict[str, Any]) -> Path:
     out = OUT / "units" / f"{task}_seed{seed}_{variant}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"variant": variant, "wall_s": time.time() - start, "results": results}, indent=2))
+    out.write_text(json.dumps({"variant": variant, **unit}, indent=2))
     return out
 
 
@@ -98,7 +123,8 @@ def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
     units: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for path in sorted((OUT / "units").glob("*.json")):
         unit = json.loads(path.read_text())
-        units.setdefault((unit["results"]["config"]["task"], unit["variant"]), []).append(unit)
+        if unit.get("finished", True) or unit["variant"] in ROUNDS:  # only rounds report unfinished units
+            units.setdefault((unit["results"]["config"]["task"], unit["variant"]), []).append(unit)
     for path in sorted((TABLE1 / "units").glob("*.json")):
         unit = json.loads(path.read_text())
         for variant in SAME_AS_TABLE1:
@@ -167,27 +193,77 @@ def report() -> None:
             )
         (OUT / f"{table}.txt").write_text("\n".join(lines) + "\n")
         print("\n".join(lines))
-    rounds = {key: value for key, value in units.items() if key[1] in ROUNDS}
+    rounds = {task: runs for (task, variant), runs in units.items() if variant in ROUNDS}
     if rounds:
-        plot_rounds(rounds)
+        report_rounds(rounds)
 
 
-def plot_rounds(units: dict[tuple[str, str], list[dict[str, Any]]]) -> None:
+def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Held-out success per round and arm over the seeds that have reached that round (round
+    0 is π0, shared by both arms), with the paired CI of SIME − baseline."""
+    seeds = [next(iter(u["results"]["seeds"].values()))["rounds"] for u in runs]
+    rows = []
+    for r in range(max(len(s) for s in seeds)):
+        done = [s for s in seeds if len(s) > r]
+        entries = {arm: [s[r]["init" if r == 0 else arm] for s in done] for arm in ("baseline", "sime")}
+        grids = [np.stack([success_per_state(e["eval"]) for e in entries[arm]]) for arm in ("baseline", "sime")]
+        boot = bootstrap_means(grids)
+        rows.append(
+            {
+                "task": task,
+                "round": r,
+                "seeds": len(done),
+                "eval_states": grids[0].shape[1],
+                "baseline": float(grids[0].mean()),
+                "sime": float(grids[1].mean()),
+                "baseline_ci": list(interval(boot[:, 0])),
+                "sime_ci": list(interval(boot[:, 1])),
+                "sime_minus_baseline_ci": list(interval(boot[:, 1] - boot[:, 0])),
+                "selected": {arm: [e.get("selected", 0) for e in entries[arm]] for arm in ("baseline", "sime")},
+            }
+        )
+    return rows
+
+
+def success_per_state(outcome: dict[str, Any]) -> np.ndarray:
+    return np.asarray(outcome["per_state_successes"]) / outcome["attempts"]
+
+
+def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
+    rows = [row for task, runs in sorted(rounds.items()) for row in rounds_rows(task, runs)]
+    (OUT / "rounds.json").write_text(json.dumps(rows, indent=2))
+    lines = [
+        "multi-round table, held-out success per round (round 0 = pi0; 95% bootstrap CI over seeds and states)",
+        "paper (Can-10 and Can-20, Fig. 3, given as a figure only): SIME keeps rising over 5 rounds; the baseline's gain fades",
+        f"{'task':<20}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
+    ]
+    for r in rows:
+        cells = [f"{r[arm]:.3f} [{r[arm + '_ci'][0]:.3f},{r[arm + '_ci'][1]:.3f}]" for arm in ("baseline", "sime")]
+        diff = "[{:+.3f},{:+.3f}]".format(*r["sime_minus_baseline_ci"])
+        lines.append(
+            f"{r['task']:<20}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
+            f"{r['selected']['baseline']} / {r['selected']['sime']}"
+        )
+    (OUT / "rounds.txt").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    plot_rounds(rows)
+
+
+def plot_rounds(rows: list[dict[str, Any]]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    for (task, _), runs in units.items():
+    for task in sorted({r["task"] for r in rows}):
+        mine = [r for r in rows if r["task"] == task]
+        x = [r["round"] for r in mine]
         for arm, color in (("baseline", "tab:blue"), ("sime", "tab:orange")):
-            curves = []
-            for unit in runs:
-                seed = next(iter(unit["results"]["seeds"].values()))
-                rounds = seed["rounds"]
-                curves.append([rounds[0]["init"]["eval"]["success_rate"]] + [r[arm]["eval"]["success_rate"] for r in rounds[1:]])
-            curves = np.array(curves)
-            ax.plot(curves.mean(0), "o-", color=color, label=f"{task} {arm} ({len(runs)} seed(s))")
+            ax.plot(x, [r[arm] for r in mine], "o-", color=color, label=f"{task} {arm}")
+            ax.fill_between(x, *zip(*(r[arm + "_ci"] for r in mine)), color=color, alpha=0.15)
+    seeds = sorted({r["seeds"] for r in rows})
+    ax.set_title(f"seeds per round: {', '.join(map(str, seeds))}", fontsize=9)
     ax.set_xlabel("round (0 = π0)")
     ax.set_ylabel("held-out success")
     ax.legend(fontsize=8)
@@ -202,8 +278,11 @@ if __name__ == "__main__":
     parser.add_argument("variant", nargs="?", help=f"one of {sorted(VARIANTS)}")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--report", action="store_true")
+    parser.add_argument("--save-progress", action="store_true", help="store an unfinished rounds variant's finished rounds")
     args = parser.parse_args()
-    if args.task and args.variant:
+    if args.task and args.variant and args.save_progress:
+        print(f"wrote {save_progress(args.task, args.seed, args.variant)}", flush=True)
+    elif args.task and args.variant:
         print(f"wrote {run_variant(args.task, args.seed, args.variant)}", flush=True)
     elif not args.report:
         parser.error("give a task and a variant, or --report")

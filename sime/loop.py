@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -177,18 +177,22 @@ class ImproveRun:
         results: dict[str, Any] = {"config": cfg.to_dict(), "seeds": {}}
         try:
             for seed in cfg.seeds:
-                results["seeds"][str(seed)] = self._run_seed(seed, demos)
-                self._write(results)
+                seed_result: SeedResult = {"rounds": []}
+                results["seeds"][str(seed)] = seed_result
+                for entry in self._rounds(seed, demos):
+                    seed_result["rounds"].append(entry)
+                    self._write(results)  # after every round: a run killed in round 4 still shows rounds 0-3
         finally:
             self.close()
         results["summary"] = summarize(results)
         self._write(results)
         return results
 
-    def _run_seed(self, seed: int, demos: list[Episode]) -> SeedResult:
+    def _rounds(self, seed: int, demos: list[Episode]) -> Iterator[dict[str, Any]]:
+        """One seed's results entries, round by round: π0's evaluation, then each round's arms."""
         cfg = self.config
         pi0 = self.policy(seed, 0, "init", demos, None)
-        rounds = [{"init": {"eval": self._evaluate(pi0, seed, 0, "init")}}]
+        yield {"init": {"eval": self._evaluate(pi0, seed, 0, "init")}}
         current = {arm: pi0 for arm in cfg.arms}
         selected: dict[str, list[Episode]] = {arm: [] for arm in cfg.arms}
         for r in range(cfg.rounds):
@@ -215,8 +219,7 @@ class ImproveRun:
                     "training_episodes": len(demos) + len(selected[arm]),
                     "eval": self._evaluate(current[arm], seed, r + 1, arm),
                 }
-            rounds.append(entry)
-        return {"rounds": rounds}
+            yield entry
 
     def _evaluate(self, policy_path: Path, seed: int, round_: int, arm: str) -> Evaluation:
         """Held-out success; with ``in_sample_eval`` also success on round 0's collection states."""

@@ -52,6 +52,8 @@ def comparison_table(runs: list[str | Path]) -> str:
     lines = [f"{'run':<{width}} {'exploration':<46} {'selection':<11} {'pi0':>13} {'baseline':>13} {'SIME':>13}"]
     for run in runs:
         results = json.loads((Path(run) / "results.json").read_text())
+        if "summary" not in results:
+            raise ValueError(f"{run} has no finished run (results.json has no summary yet)")
         cfg, rows = results["config"], results["summary"]["table"]
         last = max(r["round"] for r in rows)
         cell = {r["arm"]: f"{r['mean']:.3f}±{r['std']:.3f}" for r in rows if r["round"] in (0, last)}

@@ -69,7 +69,10 @@ class SummaryRow(TypedDict, total=False):
 
 
 class Results(TypedDict, total=False):
-    """``results.json``: the config, per training seed (keyed by its string) the rounds, and the summary."""
+    """``results.json``: the config, per training seed (keyed by its string) the rounds, and the summary.
+
+    The loop rewrites it after every finished round, so an unfinished run's file holds the
+    rounds done so far and no ``summary``; the summary is added when every seed is done."""
 
     config: dict[str, Any]
     seeds: dict[str, SeedResult]

@@ -1,6 +1,7 @@
 """Batched multi-attempt rollouts and the improve loop, on real Meta-World (small)."""
 
 import dataclasses
+import json
 import shutil
 from functools import partial
 
@@ -13,7 +14,7 @@ pytest.importorskip("metaworld")
 from sime import ExplorationSampler  # noqa: E402
 from sime.config import ImproveConfig  # noqa: E402
 from sime.envs import make_env  # noqa: E402
-from sime.loop import run_improve  # noqa: E402
+from sime.loop import ImproveRun, run_improve  # noqa: E402
 from sime.metrics import success_summary  # noqa: E402
 from sime.report import comparison_table, write_report  # noqa: E402
 from sime.rollout import Exploration, collect, exploring  # noqa: E402
@@ -148,7 +149,7 @@ def test_exploring_restores_the_denoiser(policy):
 TINY_LOOP = dict(task="reach-v3", demos=2, collect_states=2, collect_attempts=2, eval_states=2, num_envs=2)
 
 
-def test_improve_runs_end_to_end_and_resumes(tmp_path):
+def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     cfg = ImproveConfig(
         **TINY_LOOP,
         eval_attempts=2,
@@ -185,6 +186,20 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path):
         shutil.copy2(tmp_path / name, ablation / name)
     pi0_stamp = (ablation / "seed0/round0/init/policy.pt").stat().st_mtime
     one_arm = dataclasses.replace(cfg, arms=("sime",), exploration=Exploration("modal", 0.1, "constant"), rounds=2)
+    # Killed while training round 2's policy: results.json keeps the rounds already finished.
+    train_policy = ImproveRun.policy
+
+    def killed_in_round_2(run, seed, round_, *args):
+        if round_ == 2:
+            raise KeyboardInterrupt
+        return train_policy(run, seed, round_, *args)
+
+    monkeypatch.setattr(ImproveRun, "policy", killed_in_round_2)
+    with pytest.raises(KeyboardInterrupt):
+        run_improve(one_arm, ablation, progress=False)
+    partial_run = json.loads((ablation / "results.json").read_text())
+    assert "summary" not in partial_run and [list(r) for r in partial_run["seeds"]["0"]["rounds"]] == [["init"], ["sime"]]
+    monkeypatch.undo()
     ablated = run_improve(one_arm, ablation, progress=False)
     assert [(row["round"], row["arm"]) for row in ablated["summary"]["table"]] == [(0, "init"), (1, "sime"), (2, "sime")]
     # Round 2 continues the arm: its own policy, new states, and all data selected so far.
