@@ -104,7 +104,7 @@ def per_state(results: dict[str, Any], arm: str, in_sample: bool = False) -> np.
 def task_record(task: str, units: list[dict[str, Any]]) -> dict[str, Any]:
     """Table I's record for one task, over its finished units (one per training seed)."""
     cfg = units[0]["results"]["config"]
-    grids = [np.stack([per_state(u["results"], arm) for u in units]) for arm in ARMS]
+    grids = arm_grids(units)
     boot = bootstrap_means(grids)
     record: dict[str, Any] = {
         "task": task,
@@ -136,6 +136,32 @@ def task_record(task: str, units: list[dict[str, Any]]) -> dict[str, Any]:
     return record
 
 
+def arm_grids(units: list[dict[str, Any]]) -> list[np.ndarray]:
+    """Per arm, the (seeds, states) array of held-out per-state success rates."""
+    return [np.stack([per_state(u["results"], arm) for u in units]) for arm in ARMS]
+
+
+def average_increment(grids_by_task: dict[str, list[np.ndarray]]) -> dict[str, Any]:
+    """The paper's "average increment" (relative gain over π0, averaged over tasks) for both
+    arms, with 95 % bootstrap CIs: each task's seeds and states are resampled independently of
+    the other tasks', so the interval says how far the average could move with other seeds
+    and states, and the difference interval is the test of "SIME gains more than the baseline"."""
+    gains = []
+    for i, grids in enumerate(grids_by_task.values()):
+        boot = bootstrap_means(grids, seed=i)
+        gains.append((boot[:, 1:] - boot[:, :1]) / np.maximum(boot[:, :1], 1e-9))  # (resamples, [baseline, sime])
+    mean = np.mean(gains, axis=0)
+    point = np.mean([[arm.mean() / pi0.mean() - 1 for arm in rest] for pi0, *rest in grids_by_task.values()], axis=0)
+    return {
+        "tasks": list(grids_by_task),
+        "baseline_gain": float(point[0]),
+        "sime_gain": float(point[1]),
+        "baseline_gain_ci": list(interval(mean[:, 0])),
+        "sime_gain_ci": list(interval(mean[:, 1])),
+        "sime_minus_baseline_gain_ci": list(interval(mean[:, 1] - mean[:, 0])),
+    }
+
+
 def seed_control(grids: list[np.ndarray]) -> dict[str, Any]:
     """The demos-alone control: every unit's π0 is trained on the same demos with its own seed,
     so π0 of one seed against π0 of another is "retrain on the demos alone with a new seed".
@@ -156,12 +182,14 @@ def report() -> list[dict[str, Any]]:
         by_task.setdefault(unit["results"]["config"]["task"], []).append(unit)
     records = [task_record(task, units) for task, units in by_task.items()]
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
-    (OUT / "table.txt").write_text(table_text(records) + "\n")
+    average = average_increment({task: arm_grids(units) for task, units in by_task.items()})
+    (OUT / "average.json").write_text(json.dumps(average, indent=2))
+    (OUT / "table.txt").write_text(table_text(records, average) + "\n")
     plot(records)
     return records
 
 
-def table_text(records: list[dict[str, Any]]) -> str:
+def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
     lines = [
         "Table I at CPU scale: success on held-out states (95% bootstrap CI over seeds and states);",
         "paper: 4 seeds, 100 x 5 (its baseline and SIME numbers are round 1 of the same loop)",
@@ -179,12 +207,14 @@ def table_text(records: list[dict[str, Any]]) -> str:
             f"{r['task']:<20}{len(r['seeds']):>6}{r['eval_states']:>5}x{r['eval_attempts']:<3}  "
             f"{cells[0]:>20}  {cells[1]:>27}  {cells[2]:>27}  {diff:>16}  {paper}"
         )
-    gains = {arm: [r[f"{arm}_gain"] for r in records if r[f"{arm}_gain"] is not None] for arm in ("baseline", "sime")}
-    if gains["sime"]:
-        lines.append(
-            f"average increment over {len(gains['sime'])} task(s): baseline {np.mean(gains['baseline']) * 100:+.1f}%, "
-            f"SIME {np.mean(gains['sime']) * 100:+.1f}% (paper, 5 tasks: +5.6%, +12.3%)"
+    cell = {k: "[{:+.1f}%,{:+.1f}%]".format(*(100 * v for v in average[f"{k}_ci"])) for k in ("baseline_gain", "sime_gain")}
+    lines.append(
+        f"average increment over {len(average['tasks'])} task(s): baseline {average['baseline_gain'] * 100:+.1f}% "
+        f"{cell['baseline_gain']}, SIME {average['sime_gain'] * 100:+.1f}% {cell['sime_gain']}, SIME - baseline "
+        "[{:+.1f},{:+.1f}] points (paper, 5 tasks: +5.6%, +12.3%)".format(
+            *(100 * v for v in average["sime_minus_baseline_gain_ci"])
         )
+    )
     for r in records:
         lines.append(
             f"{r['task']}: pi0 per seed {' '.join(f'{v:.3f}' for v in r['pi0_per_seed'])}; in-sample pi0/base/SIME "
@@ -237,6 +267,7 @@ if __name__ == "__main__":
     if args.task:
         print(f"wrote {run_unit(args.task, args.seed)}", flush=True)
     if args.task or args.report:
-        print(table_text(report()))
+        report()
+        print((OUT / "table.txt").read_text())
     else:
         parser.error("give a task, or --report")
