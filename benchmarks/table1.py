@@ -29,7 +29,7 @@ import numpy as np
 
 from sime.config import ImproveConfig
 from sime.loop import run_improve
-from sime.metrics import bootstrap_means, interval
+from sime.metrics import average_gain_bootstrap, bootstrap_means, interval
 from sime.protocol import paper_config
 
 HERE = Path(__file__).parent
@@ -142,23 +142,18 @@ def arm_grids(units: list[dict[str, Any]]) -> list[np.ndarray]:
 
 
 def average_increment(grids_by_task: dict[str, list[np.ndarray]]) -> dict[str, Any]:
-    """The paper's "average increment" (relative gain over π0, averaged over tasks) for both
-    arms, with 95 % bootstrap CIs: each task's seeds and states are resampled independently of
-    the other tasks', so the interval says how far the average could move with other seeds
-    and states, and the difference interval is the test of "SIME gains more than the baseline"."""
-    gains = []
-    for i, grids in enumerate(grids_by_task.values()):
-        boot = bootstrap_means(grids, seed=i)
-        gains.append((boot[:, 1:] - boot[:, :1]) / np.maximum(boot[:, :1], 1e-9))  # (resamples, [baseline, sime])
-    mean = np.mean(gains, axis=0)
+    """The paper's "average increment" of both arms with 95 % bootstrap CIs (each task's
+    seeds and states resampled on their own); the CI of their difference is the test of
+    "SIME gains more than the baseline"."""
+    boot = average_gain_bootstrap(list(grids_by_task.values()))
     point = np.mean([[arm.mean() / pi0.mean() - 1 for arm in rest] for pi0, *rest in grids_by_task.values()], axis=0)
     return {
         "tasks": list(grids_by_task),
         "baseline_gain": float(point[0]),
         "sime_gain": float(point[1]),
-        "baseline_gain_ci": list(interval(mean[:, 0])),
-        "sime_gain_ci": list(interval(mean[:, 1])),
-        "sime_minus_baseline_gain_ci": list(interval(mean[:, 1] - mean[:, 0])),
+        "baseline_gain_ci": list(interval(boot[:, 0])),
+        "sime_gain_ci": list(interval(boot[:, 1])),
+        "sime_minus_baseline_gain_ci": list(interval(boot[:, 1] - boot[:, 0])),
     }
 
 

@@ -86,6 +86,27 @@ def bootstrap_means(arms: Sequence[np.ndarray], resamples: int = 2000, seed: int
     return out
 
 
+def average_gain_bootstrap(tasks: Sequence[Sequence[np.ndarray]], resamples: int = 2000) -> np.ndarray:
+    """Bootstrap distribution of the paper's "average increment": each arm's relative gain
+    over the first arm (π0), (arm − π0) / π0, averaged over tasks.
+
+    ``tasks`` holds, per task, the (seeds, states) grids of :func:`bootstrap_means` with π0
+    first. Each task is resampled on its own (seed = its index), since tasks share neither
+    seeds nor states. Returns (resamples, arms − 1); differences between columns are paired.
+    """
+    if not tasks:
+        raise ValueError("give at least one task")
+    gains = []
+    for i, grids in enumerate(tasks):
+        boot = bootstrap_means(grids, resamples, seed=i)
+        if boot.shape[1] < 2:
+            raise ValueError(f"task {i} has {boot.shape[1]} arm(s); give π0 and at least one arm")
+        if (boot[:, 0] <= 0).any():
+            raise ValueError(f"task {i}: π0 solves nothing in some resample, so a relative gain is undefined")
+        gains.append(boot[:, 1:] / boot[:, :1] - 1)
+    return np.mean(gains, axis=0)
+
+
 def interval(samples: np.ndarray, level: float = 0.95) -> tuple[float, float]:
     """The central ``level`` percentile interval of bootstrap samples."""
     if not 0 < level < 1:

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sime.metrics import bootstrap_means, interval
+from sime.metrics import average_gain_bootstrap, bootstrap_means, interval
 
 grids = st.tuples(st.integers(1, 4), st.integers(1, 12), st.integers(0, 2**31 - 1)).map(
     lambda t: np.random.default_rng(t[2]).integers(0, 6, size=(t[0], t[1])) / 5
@@ -26,6 +26,24 @@ def test_interval_lies_within_the_grid_and_holds_the_mean_of_a_constant_grid(gri
     assert grid.min() - 1e-12 <= low <= high <= grid.max() + 1e-12
     constant = np.full_like(grid, grid.mean())
     assert interval(bootstrap_means([constant], resamples=20)[:, 0]) == pytest.approx((grid.mean(), grid.mean()))
+
+
+@settings(max_examples=30, deadline=None)
+@given(grids=st.lists(grids, min_size=1, max_size=3), factor=st.floats(0.0, 3.0))
+def test_average_gain_of_a_scaled_arm_is_exactly_the_scale(grids, factor):
+    tasks = [[g + 0.1, (g + 0.1) * factor, g + 0.1] for g in grids]  # + 0.1: π0 never 0
+    boot = average_gain_bootstrap(tasks, resamples=40)
+    np.testing.assert_allclose(boot[:, 0], factor - 1, atol=1e-9)
+    np.testing.assert_allclose(boot[:, 1], 0.0, atol=1e-12)
+
+
+def test_average_gain_names_bad_tasks():
+    with pytest.raises(ValueError, match="at least one task"):
+        average_gain_bootstrap([])
+    with pytest.raises(ValueError, match="1 arm"):
+        average_gain_bootstrap([[np.ones((1, 3))]])
+    with pytest.raises(ValueError, match="solves nothing"):
+        average_gain_bootstrap([[np.zeros((1, 3)), np.ones((1, 3))]])
 
 
 def test_bootstrap_is_seeded_and_centred():
