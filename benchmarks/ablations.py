@@ -16,7 +16,7 @@ ours, and ``rounds.{txt,json,png}``.
 
 Cost on 2 cores with the MLP denoiser: a selection or ablation variant is one collection,
 one 60k-step training and two evaluations (about 50 min for pick-place-wall); ``rounds5``
-is four more rounds of both arms (about 70 min a round, 4.5 h per seed). It outlives a
+is four more rounds of both arms (about 80 min a round, 5.5 h per seed). It outlives a
 session, so it can be committed round by round: the run folder's results.json is rewritten
 after every round, and
 
@@ -65,9 +65,7 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_sigma0.3": ({"exploration": {**SIGMA, "noise_scale": 0.3, "schedule": "annealed"}}, None),
     "ablation_sime": ({}, 0.108),  # Table I's SIME arm itself
 }
-# Rounds 2-5 skip the in-sample evaluation (about a fifth of a round's cost); rounds 0 and 1,
-# taken from Table I, keep theirs.
-ROUNDS = {"rounds5": ({"rounds": 5, "in_sample_eval": False}, None)}
+ROUNDS = {"rounds5": ({"rounds": 5}, None)}
 VARIANTS = {**SELECTION, **ABLATION, **ROUNDS}
 SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
 
