@@ -262,6 +262,7 @@ def plot_rounds(rows: list[dict[str, Any]]) -> None:
             ax.fill_between(x, *zip(*(r[arm + "_ci"] for r in mine)), color=color, alpha=0.15)
     seeds = sorted({r["seeds"] for r in rows})
     ax.set_title(f"seeds per round: {', '.join(map(str, seeds))}", fontsize=9)
+    ax.set_xticks(range(max(r["round"] for r in rows) + 1))
     ax.set_xlabel("round (0 = π0)")
     ax.set_ylabel("held-out success")
     ax.legend(fontsize=8)
