@@ -37,7 +37,7 @@ import numpy as np
 from studies import copy_missing
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
-from table1 import per_state, unit_config
+from table1 import per_state, success_per_state, unit_config
 
 from sime.config import ImproveConfig
 from sime.loop import run_improve
@@ -221,10 +221,6 @@ def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
             }
         )
     return rows
-
-
-def success_per_state(outcome: dict[str, Any]) -> np.ndarray:
-    return np.asarray(outcome["per_state_successes"]) / outcome["attempts"]
 
 
 def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:

@@ -97,7 +97,11 @@ def per_state(results: dict[str, Any], arm: str, in_sample: bool = False) -> np.
     """Per-state success rates of an arm's policy (pi0: round 0; the others: round 1)."""
     seed = next(iter(results["seeds"].values()))
     entry = seed["rounds"][0]["init"] if arm == "pi0" else seed["rounds"][1][arm]
-    outcome = entry["eval"]["in_sample"] if in_sample else entry["eval"]
+    return success_per_state(entry["eval"]["in_sample"] if in_sample else entry["eval"])
+
+
+def success_per_state(outcome: dict[str, Any]) -> np.ndarray:
+    """Per-state success rates of one evaluation entry of results.json."""
     return np.asarray(outcome["per_state_successes"]) / outcome["attempts"]
 
 
