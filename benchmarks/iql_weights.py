@@ -33,7 +33,7 @@ from sime import selection
 from sime.config import ImproveConfig
 from sime.episodes import Episode
 from sime.storage import read_hdf5
-from sime.value import IQLValue, segment_weights
+from sime.value import fit_value, segment_weights
 
 HERE = Path(__file__).parent
 OUT = HERE / "results" / "iql_weights"
@@ -56,7 +56,7 @@ def weight_stats(weights: np.ndarray) -> dict[str, float]:
 def pool_record(config: ImproveConfig, pool: list[Episode], kept: list[Episode], collected: list[Episode]) -> dict:
     keys = pool[0].state_keys
     start = time.time()
-    value = IQLValue(pool[0].obs_array(keys).shape[1], pool[0].actions.shape[1], config.iql, keys).fit(pool, False)
+    value = fit_value(pool, config.iql, keys)
     weights = np.concatenate([segment_weights(value.value(e.obs_array(keys)).numpy(), config.horizon, config.beta) for e in kept])
     first = {ok: [float(value.value(e.obs_array(keys)[:1])[0]) for e in collected if e.success == ok] for ok in (True, False)}
     return {

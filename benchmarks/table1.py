@@ -105,10 +105,10 @@ def success_per_state(outcome: dict[str, Any]) -> np.ndarray:
     return np.asarray(outcome["per_state_successes"]) / outcome["attempts"]
 
 
-def task_record(task: str, units: list[dict[str, Any]]) -> dict[str, Any]:
-    """Table I's record for one task, over its finished units (one per training seed)."""
+def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray]) -> dict[str, Any]:
+    """Table I's record for one task, over its finished units (one per training seed) and
+    their :func:`arm_grids`."""
     cfg = units[0]["results"]["config"]
-    grids = arm_grids(units)
     boot = bootstrap_means(grids)
     record: dict[str, Any] = {
         "task": task,
@@ -145,16 +145,15 @@ def arm_grids(units: list[dict[str, Any]]) -> list[np.ndarray]:
     return [np.stack([per_state(u["results"], arm) for u in units]) for arm in ARMS]
 
 
-def average_increment(grids_by_task: dict[str, list[np.ndarray]]) -> dict[str, Any]:
-    """The paper's "average increment" of both arms with 95 % bootstrap CIs (each task's
-    seeds and states resampled on their own); the CI of their difference is the test of
-    "SIME gains more than the baseline"."""
-    boot = average_gain_bootstrap(list(grids_by_task.values()))
-    point = np.mean([[arm.mean() / pi0.mean() - 1 for arm in rest] for pi0, *rest in grids_by_task.values()], axis=0)
+def average_increment(records: list[dict[str, Any]], grids: list[list[np.ndarray]]) -> dict[str, Any]:
+    """The paper's "average increment" of both arms (the mean of the records' gains) with 95 %
+    bootstrap CIs (each task's seeds and states resampled on their own); the CI of their
+    difference is the test of "SIME gains more than the baseline"."""
+    boot = average_gain_bootstrap(grids)
     return {
-        "tasks": list(grids_by_task),
-        "baseline_gain": float(point[0]),
-        "sime_gain": float(point[1]),
+        "tasks": [r["task"] for r in records],
+        "baseline_gain": float(np.mean([r["baseline_gain"] for r in records])),
+        "sime_gain": float(np.mean([r["sime_gain"] for r in records])),
         "baseline_gain_ci": list(interval(boot[:, 0])),
         "sime_gain_ci": list(interval(boot[:, 1])),
         "sime_minus_baseline_gain_ci": list(interval(boot[:, 1] - boot[:, 0])),
@@ -174,18 +173,22 @@ def seed_control(grids: list[np.ndarray]) -> dict[str, Any]:
     }
 
 
-def report() -> list[dict[str, Any]]:
+def report() -> str:
+    """Gather every finished unit into summary.json, average.json, table.txt and the plot;
+    return the table's text."""
     by_task: dict[str, list[dict[str, Any]]] = {}
     for path in sorted((OUT / "units").glob("*.json")):
         unit = json.loads(path.read_text())
         by_task.setdefault(unit["results"]["config"]["task"], []).append(unit)
-    records = [task_record(task, units) for task, units in by_task.items()]
+    grids = [arm_grids(units) for units in by_task.values()]
+    records = [task_record(task, units, g) for (task, units), g in zip(by_task.items(), grids)]
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
-    average = average_increment({task: arm_grids(units) for task, units in by_task.items()})
+    average = average_increment(records, grids)
     (OUT / "average.json").write_text(json.dumps(average, indent=2))
-    (OUT / "table.txt").write_text(table_text(records, average) + "\n")
+    text = table_text(records, average)
+    (OUT / "table.txt").write_text(text + "\n")
     plot(records)
-    return records
+    return text
 
 
 def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
@@ -266,7 +269,6 @@ if __name__ == "__main__":
     if args.task:
         print(f"wrote {run_unit(args.task, args.seed)}", flush=True)
     if args.task or args.report:
-        report()
-        print((OUT / "table.txt").read_text())
+        print(report())
     else:
         parser.error("give a task, or --report")

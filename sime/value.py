@@ -165,6 +165,12 @@ def segment_weights(
     return np.minimum(np.exp(increment / beta), max_weight).astype(np.float32)
 
 
+def fit_value(episodes: Sequence[Episode], config: IQLConfig | None, obs_keys: Sequence[str], progress: bool = False) -> IQLValue:
+    """IQL fitted on ``episodes``, its V and Q reading ``obs_keys`` (sized from the first episode)."""
+    first = episodes[0]
+    return IQLValue(first.obs_array(obs_keys).shape[1], first.actions.shape[1], config, obs_keys).fit(episodes, progress)
+
+
 def iql_weights(
     demos: Sequence[Episode] = (),
     config: IQLConfig | None = None,
@@ -191,7 +197,7 @@ def iql_weights(
             return []
         pool = list(episodes) + ([] if weight_demos else list(demos))
         keys = obs_keys or pool[0].state_keys
-        value = IQLValue(pool[0].obs_array(keys).shape[1], pool[0].actions.shape[1], config, keys).fit(pool, progress)
+        value = fit_value(pool, config, keys, progress)
         return [
             ep.replace(weights=segment_weights(value.value(ep.obs_array(keys)).numpy(), horizon, beta, mode, max_weight))
             for ep in episodes
