@@ -29,7 +29,7 @@ import numpy as np
 
 from sime.config import ImproveConfig
 from sime.loop import run_improve
-from sime.metrics import average_gain_bootstrap, bootstrap_means, interval
+from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd, units_for_power
 from sime.protocol import paper_config
 
 HERE = Path(__file__).parent
@@ -45,6 +45,8 @@ PAPER = {
     "Transport": (0.555, 0.557, 0.585),
     "ToolHang": (0.112, 0.190, 0.183),
 }
+# The paper's average increments, SIME +12.3 % against the baseline's +5.6 %: the gap to detect.
+PAPER_GAP = 0.123 - 0.056
 
 # Where every unit departs from the paper protocol, and why:
 COMMON: dict[str, Any] = {
@@ -157,6 +159,22 @@ def average_increment(records: list[dict[str, Any]], grids: list[list[np.ndarray
         "baseline_gain_ci": list(interval(boot[:, 0])),
         "sime_gain_ci": list(interval(boot[:, 1])),
         "sime_minus_baseline_gain_ci": list(interval(boot[:, 1] - boot[:, 0])),
+        **seeds_for_the_paper_gap(grids),
+    }
+
+
+def seeds_for_the_paper_gap(grids: list[list[np.ndarray]]) -> dict[str, Any]:
+    """How many units (task × seed) a paired test would need to see the paper's SIME − baseline
+    gap of the average increment (12.3 % − 5.6 %) at 5 % and 80 % power, from the spread of
+    each unit's (SIME − baseline) / π0 around its task's mean."""
+    per_unit = [(g[2].mean(1) - g[1].mean(1)) / g[0].mean(1) for g in grids]
+    if sum(len(d) - 1 for d in per_unit) < 1:
+        return {}
+    sd = pooled_within_sd(per_unit)
+    return {
+        "unit_rel_diff_sd": sd,
+        "paper_gap": PAPER_GAP,
+        "units_for_paper_gap": units_for_power(sd, PAPER_GAP),
     }
 
 
@@ -217,6 +235,12 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             *(100 * v for v in average["sime_minus_baseline_gain_ci"])
         )
     )
+    if "units_for_paper_gap" in average:
+        lines.append(
+            f"spread of a unit's (SIME - baseline) / pi0 around its task's mean: sd {average['unit_rel_diff_sd'] * 100:.1f} "
+            f"points, so seeing the paper's gap of {average['paper_gap'] * 100:.1f} points at 5%/80% power takes about "
+            f"{average['units_for_paper_gap']} units (task x seed); {sum(len(r['seeds']) for r in records)} have run"
+        )
     for r in records:
         lines.append(
             f"{r['task']}: pi0 per seed {' '.join(f'{v:.3f}' for v in r['pi0_per_seed'])}; in-sample pi0/base/SIME "

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -113,3 +115,26 @@ def interval(samples: np.ndarray, level: float = 0.95) -> tuple[float, float]:
         raise ValueError(f"level must be in (0, 1), got {level!r}")
     low, high = np.quantile(np.asarray(samples, dtype=float), [(1 - level) / 2, (1 + level) / 2])
     return float(low), float(high)
+
+
+def pooled_within_sd(groups: Sequence[Sequence[float]]) -> float:
+    """Standard deviation of values around their own group's mean, pooled over groups
+    (degrees of freedom: values − groups), so that groups with different means, such as
+    tasks, do not inflate it; a group of one value adds nothing."""
+    arrays = [np.asarray(g, dtype=float) for g in groups]
+    dof = sum(a.size - 1 for a in arrays if a.size)
+    if dof < 1:
+        raise ValueError(f"need a group with two or more values, got sizes {[a.size for a in arrays]}")
+    return float(np.sqrt(sum(((a - a.mean()) ** 2).sum() for a in arrays if a.size) / dof))
+
+
+def units_for_power(sd: float, effect: float, level: float = 0.95, power: float = 0.8) -> int:
+    """How many independent paired differences of spread ``sd`` a two-sided test at ``level``
+    needs to detect a true mean difference ``effect`` with probability ``power`` (normal
+    approximation: n = ((z_{(1+level)/2} + z_power) · sd / effect)²)."""
+    if sd < 0 or effect <= 0:
+        raise ValueError(f"need sd >= 0 and effect > 0, got sd={sd!r}, effect={effect!r}")
+    if not (0 < level < 1 and 0 < power < 1):
+        raise ValueError(f"level and power must be in (0, 1), got {level!r}, {power!r}")
+    z = NormalDist().inv_cdf
+    return max(1, math.ceil(((z((1 + level) / 2) + z(power)) * sd / effect) ** 2))

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sime.metrics import average_gain_bootstrap, bootstrap_means, interval
+from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd, units_for_power
 
 grids = st.tuples(st.integers(1, 4), st.integers(1, 12), st.integers(0, 2**31 - 1)).map(
     lambda t: np.random.default_rng(t[2]).integers(0, 6, size=(t[0], t[1])) / 5
@@ -62,3 +62,33 @@ def test_bad_input_is_named():
         bootstrap_means([np.zeros((1, 2))], resamples=0)
     with pytest.raises(ValueError, match="level"):
         interval(np.zeros(3), level=1.5)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.01, 1.0), st.floats(0.01, 1.0), st.integers(2, 5))
+def test_units_for_power_grows_with_the_square_of_spread_over_effect(sd, effect, k):
+    n = units_for_power(sd, effect)
+    # n is a ceiling of c·(sd/effect)², so k-fold spread needs about k² times the units
+    assert units_for_power(k * sd, effect) >= (k**2) * (n - 1)
+    assert units_for_power(sd, effect, power=0.9) >= n
+
+
+def test_units_for_power_matches_the_textbook_value():
+    # (1.960 + 0.842)² = 7.85: an effect of one sd needs 8 paired differences at 5 % / 80 %
+    assert units_for_power(1.0, 1.0) == 8
+    with pytest.raises(ValueError, match="effect"):
+        units_for_power(1.0, 0.0)
+    with pytest.raises(ValueError, match="power"):
+        units_for_power(1.0, 1.0, power=1.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(-1, 1), min_size=2, max_size=6), st.floats(-5, 5))
+def test_pooled_within_sd_ignores_group_means(values, offset):
+    # shifting one group's mean leaves the within-group spread unchanged, and a singleton adds nothing
+    base = pooled_within_sd([values, [0.3]])
+    shifted = pooled_within_sd([[v + offset for v in values], [0.3 - offset]])
+    assert shifted == pytest.approx(base, abs=1e-9)
+    assert base == pytest.approx(float(np.std(values, ddof=1)), abs=1e-9)
+    with pytest.raises(ValueError, match="two or more"):
+        pooled_within_sd([[1.0], [2.0]])
