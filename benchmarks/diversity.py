@@ -128,6 +128,7 @@ class Study:
             # workers restore each state for every trial of both the curve and the settings
             self.envs = make_vector_env(self.env_fn, self.args.num_envs, max(self.args.trials, self.args.curve_trials))
         store = EpisodeStore(self.work / f"{name}.hdf5")
+        stored = len(store)
         start = time.perf_counter()
         episodes = collect(
             load_policy(policy_path),
@@ -141,7 +142,9 @@ class Study:
             envs=self.envs,
         )
         store.consolidate()
-        return outcome_matrix(episodes, states, trials), time.perf_counter() - start
+        # a rerun that only reads a finished store back measures nothing: keep the first run's time
+        seconds = time.perf_counter() - start if len(episodes) > stored else None
+        return outcome_matrix(episodes, states, trials), seconds
 
     def curve(self, policy_path: Path) -> None:
         rows = []
@@ -219,7 +222,10 @@ def run_name(task: str, demo_strategies: str, denoiser: str, train_steps: int, p
 def add_summary(record: dict) -> None:
     path = OUT / "summary.json"
     rows = json.loads(path.read_text()) if path.exists() else []
-    rows = [r for r in rows if (run_key(r), r["setting"]) != (run_key(record), record["setting"])] + [record]
+    same = [r for r in rows if (run_key(r), r["setting"]) == (run_key(record), record["setting"])]
+    if record["seconds"] is None and same:
+        record = {**record, "seconds": same[0]["seconds"]}
+    rows = [r for r in rows if r not in same] + [record]
     OUT.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rows, indent=2))
 
