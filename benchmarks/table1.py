@@ -45,6 +45,13 @@ PAPER = {
     "Transport": (0.555, 0.557, 0.585),
     "ToolHang": (0.112, 0.190, 0.183),
 }
+# Why a paper task has no row yet (said in the table instead of leaving it out silently)
+NOT_RUN = {
+    "Can": "scripted demonstrator exists; a unit is about 4 h on the 2 cores, not run yet",
+    "Square": "scripted demonstrator exists; a unit is about 4 h on the 2 cores, not run yet",
+    "Transport": "no scripted demonstrator (two arms); robomimic's human demos are not reachable offline",
+    "ToolHang": "no scripted demonstrator; robomimic's human demos are not reachable offline",
+}
 # The paper's average increments, SIME +12.3 % against the baseline's +5.6 %: the gap to detect.
 PAPER_GAP = 0.123 - 0.056
 
@@ -227,6 +234,9 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             f"{r['task']:<20}{len(r['seeds']):>6}{r['eval_states']:>5}x{r['eval_attempts']:<3}  "
             f"{cells[0]:>20}  {cells[1]:>27}  {cells[2]:>27}  {diff:>16}  {paper}"
         )
+    for task, paper in PAPER.items():
+        if task not in {r["task"] for r in records}:
+            lines.append(f"{task:<20}not run: {NOT_RUN[task]} (paper pi0/base/SIME {'/'.join(f'{v:.3f}' for v in paper)})")
     cell = {k: "[{:+.1f}%,{:+.1f}%]".format(*(100 * v for v in average[f"{k}_ci"])) for k in ("baseline_gain", "sime_gain")}
     lines.append(
         f"average increment over {len(average['tasks'])} task(s): baseline {average['baseline_gain'] * 100:+.1f}% "
