@@ -135,6 +135,7 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["sime_minus_baseline_ci"] = list(interval(boot[:, 2] - boot[:, 1]))
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
     record.update(seed_control(grids))
+    record["by_pi0_difficulty"] = by_pi0_difficulty(grids)
     record["in_sample"] = {arm: float(np.mean([per_state(u["results"], arm, True) for u in units])) for arm in ARMS}
     arms = [u["results"]["seeds"] for u in units]
     record["selected"] = {
@@ -147,6 +148,18 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["wall_s"] = [sum(u["wall_s"]) for u in units]
     record["setting"] = {"denoiser": cfg["policy"].get("denoiser", "unet"), "train_steps": cfg["train"]["iterations"]}
     return record
+
+
+def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[str, Any]:
+    """Each arm's held-out success on the states π0 rarely solves (success < ``threshold``, the
+    selection rule's θ) and on the rest, pooled over seeds: where the gains come from. Both
+    arms regress towards the mean on states picked by π0's own low score, so only the arms'
+    difference on the same states speaks to SIME's claim of rescuing hard states."""
+    hard = grids[0] < threshold
+    return {
+        part: {"states": int(mask.sum()), **{arm: float(g[mask].mean()) if mask.any() else None for arm, g in zip(ARMS, grids)}}
+        for part, mask in (("hard", hard), ("easy", ~hard))
+    }
 
 
 def arm_grids(units: list[dict[str, Any]]) -> list[np.ndarray]:
@@ -257,6 +270,13 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             + "/".join(f"{r['in_sample'][a]:.3f}" for a in ARMS)
             + f"; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
+        )
+        parts = r["by_pi0_difficulty"]
+        lines.append(
+            f"{r['task']}: on states pi0 solves < 0.5 ({parts['hard']['states']} state-seeds) pi0/base/SIME "
+            + "/".join(f"{parts['hard'][a]:.3f}" for a in ARMS)
+            + f"; on the other {parts['easy']['states']} "
+            + "/".join(f"{parts['easy'][a]:.3f}" for a in ARMS)
         )
         if r["control_abs_diff"]:
             gains = {arm: " ".join(f"{g:+.3f}" for g in r["per_seed_gain"][arm]) for arm in ("baseline", "sime")}
