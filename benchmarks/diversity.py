@@ -31,7 +31,10 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
     # and on pick-place-wall's (seed 0), 100 states, 10 min per setting:
     OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --max-episode-steps 300 \
         --pi0 runs/table1/pick-place-wall-v3_seed0/seed0/round0/init/policy.pt \
-        --settings none,modal_norm0.1_annealed,modal_norm0.3_annealed
+        --settings none,modal_norm0.1_annealed,modal_norm0.3_annealed,modal_norm0.3_reversed,action
+    # and on Lift's (seed 0), 100 states
+    OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --max-episode-steps 200 \
+        --pi0 runs/table1/Lift_seed0/seed0/round0/init/policy.pt --settings none,modal_norm0.1_annealed
     python benchmarks/diversity.py --report     # rebuild the plots and table.txt from summary.json
 """
 
