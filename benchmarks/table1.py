@@ -179,11 +179,11 @@ def average_increment(records: list[dict[str, Any]], grids: list[list[np.ndarray
         "baseline_gain_ci": list(interval(boot[:, 0])),
         "sime_gain_ci": list(interval(boot[:, 1])),
         "sime_minus_baseline_gain_ci": list(interval(boot[:, 1] - boot[:, 0])),
-        **seeds_for_the_paper_gap(grids),
+        **units_for_the_paper_gap(grids),
     }
 
 
-def seeds_for_the_paper_gap(grids: list[list[np.ndarray]]) -> dict[str, Any]:
+def units_for_the_paper_gap(grids: list[list[np.ndarray]]) -> dict[str, Any]:
     """How many units (task × seed) a paired test would need to see the paper's SIME − baseline
     gap of the average increment (12.3 % − 5.6 %) at 5 % and 80 % power, from the spread of
     each unit's (SIME − baseline) / π0 around its task's mean."""
