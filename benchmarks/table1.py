@@ -155,11 +155,12 @@ def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[s
     selection rule's θ) and on the rest, pooled over seeds: where the gains come from. Both
     arms regress towards the mean on states picked by π0's own low score, so only the arms'
     difference on the same states speaks to SIME's claim of rescuing hard states."""
+
+    def part(mask: np.ndarray) -> dict[str, Any]:
+        return {"states": int(mask.sum()), **{arm: float(g[mask].mean()) if mask.any() else None for arm, g in zip(ARMS, grids)}}
+
     hard = grids[0] < threshold
-    return {
-        part: {"states": int(mask.sum()), **{arm: float(g[mask].mean()) if mask.any() else None for arm, g in zip(ARMS, grids)}}
-        for part, mask in (("hard", hard), ("easy", ~hard))
-    }
+    return {"threshold": threshold, "hard": part(hard), "easy": part(~hard)}
 
 
 def arm_grids(units: list[dict[str, Any]]) -> list[np.ndarray]:
@@ -188,9 +189,10 @@ def units_for_the_paper_gap(grids: list[list[np.ndarray]]) -> dict[str, Any]:
     gap of the average increment (12.3 % − 5.6 %) at 5 % and 80 % power, from the spread of
     each unit's (SIME − baseline) / π0 around its task's mean."""
     per_unit = [(g[2].mean(1) - g[1].mean(1)) / g[0].mean(1) for g in grids]
-    if sum(len(d) - 1 for d in per_unit) < 1:
+    try:
+        sd = pooled_within_sd(per_unit)
+    except ValueError:  # no task has two seeds yet: no spread to size a test from
         return {}
-    sd = pooled_within_sd(per_unit)
     return {
         "unit_rel_diff_sd": sd,
         "paper_gap": PAPER_GAP,
@@ -273,7 +275,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         )
         parts = r["by_pi0_difficulty"]
         lines.append(
-            f"{r['task']}: on states pi0 solves < 0.5 ({parts['hard']['states']} state-seeds) pi0/base/SIME "
+            f"{r['task']}: on states pi0 solves < {parts['threshold']} ({parts['hard']['states']} state-seeds) pi0/base/SIME "
             + "/".join(f"{parts['hard'][a]:.3f}" for a in ARMS)
             + f"; on the other {parts['easy']['states']} "
             + "/".join(f"{parts['easy'][a]:.3f}" for a in ARMS)
