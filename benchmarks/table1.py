@@ -154,10 +154,19 @@ def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[s
     """Each arm's held-out success on the states π0 rarely solves (success < ``threshold``, the
     selection rule's θ) and on the rest, pooled over seeds: where the gains come from. Both
     arms regress towards the mean on states picked by π0's own low score, so only the arms'
-    difference on the same states speaks to SIME's claim of rescuing hard states."""
+    difference on the same states speaks to SIME's claim of rescuing hard states; its CI
+    resamples seeds and states crossed, as the table's do, and averages the part's cells."""
 
     def part(mask: np.ndarray) -> dict[str, Any]:
-        return {"states": int(mask.sum()), **{arm: float(g[mask].mean()) if mask.any() else None for arm, g in zip(ARMS, grids)}}
+        if not mask.any():
+            return {"states": 0, **dict.fromkeys(ARMS), "sime_minus_baseline_ci": None}
+        boot = bootstrap_means(grids, mask=mask)
+        boot = boot[~np.isnan(boot).any(axis=1)]  # resamples that drew none of the part's cells
+        return {
+            "states": int(mask.sum()),
+            **{arm: float(g[mask].mean()) for arm, g in zip(ARMS, grids)},
+            "sime_minus_baseline_ci": list(interval(boot[:, 2] - boot[:, 1])),
+        }
 
     hard = grids[0] < threshold
     return {"threshold": threshold, "hard": part(hard), "easy": part(~hard)}
@@ -273,13 +282,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             + f"; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
-        parts = r["by_pi0_difficulty"]
-        lines.append(
-            f"{r['task']}: on states pi0 solves < {parts['threshold']} ({parts['hard']['states']} state-seeds) pi0/base/SIME "
-            + "/".join(f"{parts['hard'][a]:.3f}" for a in ARMS)
-            + f"; on the other {parts['easy']['states']} "
-            + "/".join(f"{parts['easy'][a]:.3f}" for a in ARMS)
-        )
+        lines.append(difficulty_line(r["task"], r["by_pi0_difficulty"]))
         if r["control_abs_diff"]:
             gains = {arm: " ".join(f"{g:+.3f}" for g in r["per_seed_gain"][arm]) for arm in ("baseline", "sime")}
             lines.append(
@@ -288,6 +291,22 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
                 f"per-seed gains over pi0: baseline {gains['baseline']}, SIME {gains['sime']}"
             )
     return "\n".join(lines)
+
+
+def difficulty_line(task: str, parts: dict[str, Any]) -> str:
+    """One table line of :func:`by_pi0_difficulty`: pi0/baseline/SIME and SIME - baseline's CI per part."""
+
+    def part(name: str) -> str:
+        p = parts[name]
+        if not p["states"]:
+            return "none"
+        low, high = p["sime_minus_baseline_ci"]
+        return "/".join(f"{p[a]:.3f}" for a in ARMS) + f" (SIME - base [{low:+.3f}, {high:+.3f}])"
+
+    return (
+        f"{task}: on states pi0 solves < {parts['threshold']} ({parts['hard']['states']} state-seeds) pi0/base/SIME "
+        f"{part('hard')}; on the other {parts['easy']['states']} {part('easy')}"
+    )
 
 
 def plot(records: list[dict[str, Any]]) -> None:

@@ -61,14 +61,18 @@ def outcome_stats(per_state: np.ndarray) -> dict[str, Any]:
     }
 
 
-def bootstrap_means(arms: Sequence[np.ndarray], resamples: int = 2000, seed: int = 0) -> np.ndarray:
+def bootstrap_means(
+    arms: Sequence[np.ndarray], resamples: int = 2000, seed: int = 0, mask: np.ndarray | None = None
+) -> np.ndarray:
     """Bootstrap distribution of each arm's mean success, resampling training seeds and
     evaluation states together, so that differences between arms stay paired.
 
     Each arm is a (seeds, states) array of per-state success rates, every arm evaluated by the
     same training seeds on the same states (as ``sime improve`` does). Seeds and states are
     crossed, not nested, so each resample draws seeds and states independently with
-    replacement and averages the arm over that sub-grid. Returns (resamples, arms).
+    replacement and averages the arm over that sub-grid. A boolean (seeds, states) ``mask``
+    restricts the mean to its cells (a subset of states per seed) while the resampling stays
+    crossed; a resample that draws none of its cells is NaN. Returns (resamples, arms).
     """
     grids = [np.asarray(a, dtype=float) for a in arms]
     if not grids or any(g.ndim != 2 for g in grids):
@@ -77,14 +81,19 @@ def bootstrap_means(arms: Sequence[np.ndarray], resamples: int = 2000, seed: int
         raise ValueError(f"arms must share seeds and states, got shapes {[g.shape for g in grids]}")
     if resamples < 1:
         raise ValueError(f"resamples must be positive, got {resamples!r}")
+    weights = np.ones(grids[0].shape) if mask is None else np.asarray(mask, dtype=float)
+    if weights.shape != grids[0].shape:
+        raise ValueError(f"mask must have the arms' shape {grids[0].shape}, got {weights.shape}")
     seeds, states = grids[0].shape
     rng = np.random.default_rng(seed)
     rows = rng.integers(0, seeds, size=(resamples, seeds))
     cols = rng.integers(0, states, size=(resamples, states))
-    stacked = np.stack(grids)  # (arms, seeds, states)
+    stacked = np.stack(grids) * weights  # (arms, seeds, states)
     out = np.empty((resamples, len(grids)))
-    for i in range(resamples):
-        out[i] = stacked[:, rows[i]][:, :, cols[i]].mean(axis=(1, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for i in range(resamples):
+            cells = weights[rows[i]][:, cols[i]].sum()
+            out[i] = stacked[:, rows[i]][:, :, cols[i]].sum(axis=(1, 2)) / cells
     return out
 
 

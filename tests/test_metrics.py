@@ -37,6 +37,19 @@ def test_average_gain_of_a_scaled_arm_is_exactly_the_scale(grids, factor):
     np.testing.assert_allclose(boot[:, 1], 0.0, atol=1e-12)
 
 
+@settings(max_examples=30, deadline=None)
+@given(grid=grids, seed=st.integers(0, 2**31 - 1))
+def test_masked_bootstrap_reads_only_the_masked_cells(grid, seed):
+    rng = np.random.default_rng(seed)
+    mask = rng.random(grid.shape) < 0.5
+    noise = np.where(mask, grid, rng.random(grid.shape))  # unmasked cells changed at will
+    a = bootstrap_means([grid], resamples=30, mask=mask)
+    b = bootstrap_means([noise], resamples=30, mask=mask)
+    np.testing.assert_array_equal(a, b)
+    everything = bootstrap_means([grid], resamples=30, mask=np.ones(grid.shape, bool))
+    np.testing.assert_allclose(everything, bootstrap_means([grid], resamples=30), atol=1e-12)
+
+
 def test_average_gain_names_bad_tasks():
     with pytest.raises(ValueError, match="at least one task"):
         average_gain_bootstrap([])
@@ -60,6 +73,8 @@ def test_bad_input_is_named():
         bootstrap_means([np.zeros(5)])
     with pytest.raises(ValueError, match="resamples"):
         bootstrap_means([np.zeros((1, 2))], resamples=0)
+    with pytest.raises(ValueError, match=r"mask must have the arms' shape \(1, 2\), got \(2,\)"):
+        bootstrap_means([np.zeros((1, 2))], mask=np.ones(2, bool))
     with pytest.raises(ValueError, match="level"):
         interval(np.zeros(3), level=1.5)
 
