@@ -136,6 +136,8 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
     record.update(seed_control(grids))
     record["by_pi0_difficulty"] = by_pi0_difficulty(grids)
+    # On the collection states the split is by the states selection targets: the direct test.
+    record["by_pi0_difficulty_in_sample"] = by_pi0_difficulty(arm_grids(units, in_sample=True))
     record["in_sample"] = {arm: float(np.mean([per_state(u["results"], arm, True) for u in units])) for arm in ARMS}
     arms = [u["results"]["seeds"] for u in units]
     record["selected"] = {
@@ -172,9 +174,9 @@ def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[s
     return {"threshold": threshold, "hard": part(hard), "easy": part(~hard)}
 
 
-def arm_grids(units: list[dict[str, Any]]) -> list[np.ndarray]:
-    """Per arm, the (seeds, states) array of held-out per-state success rates."""
-    return [np.stack([per_state(u["results"], arm) for u in units]) for arm in ARMS]
+def arm_grids(units: list[dict[str, Any]], in_sample: bool = False) -> list[np.ndarray]:
+    """Per arm, the (seeds, states) array of held-out (or in-sample) per-state success rates."""
+    return [np.stack([per_state(u["results"], arm, in_sample) for u in units]) for arm in ARMS]
 
 
 def average_increment(records: list[dict[str, Any]], grids: list[list[np.ndarray]]) -> dict[str, Any]:
@@ -283,6 +285,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
         lines.append(difficulty_line(r["task"], r["by_pi0_difficulty"]))
+        lines.append(difficulty_line(f"{r['task']} in-sample", r["by_pi0_difficulty_in_sample"]))
         if r["control_abs_diff"]:
             gains = {arm: " ".join(f"{g:+.3f}" for g in r["per_seed_gain"][arm]) for arm in ("baseline", "sime")}
             lines.append(
