@@ -153,7 +153,7 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
 
 
 def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[str, Any]:
-    """Each arm's held-out success on the states π0 rarely solves (success < ``threshold``, the
+    """Each arm's success (held-out or in-sample, whichever ``grids`` hold) on the states π0 rarely solves (success < ``threshold``, the
     selection rule's θ) and on the rest, pooled over seeds: where the gains come from. Both
     arms regress towards the mean on states picked by π0's own low score, so only the arms'
     difference on the same states speaks to SIME's claim of rescuing hard states; its CI
