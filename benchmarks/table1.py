@@ -136,9 +136,10 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
     record.update(seed_control(grids))
     record["by_pi0_difficulty"] = by_pi0_difficulty(grids)
+    in_sample = arm_grids(units, in_sample=True)
     # On the collection states the split is by the states selection targets: the direct test.
-    record["by_pi0_difficulty_in_sample"] = by_pi0_difficulty(arm_grids(units, in_sample=True))
-    record["in_sample"] = {arm: float(np.mean([per_state(u["results"], arm, True) for u in units])) for arm in ARMS}
+    record["by_pi0_difficulty_in_sample"] = by_pi0_difficulty(in_sample)
+    record["in_sample"] = {arm: float(g.mean()) for arm, g in zip(ARMS, in_sample)}
     arms = [u["results"]["seeds"] for u in units]
     record["selected"] = {
         arm: [s["rounds"][1][arm]["selected"] for seed in arms for s in seed.values()] for arm in ("baseline", "sime")
@@ -153,11 +154,12 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
 
 
 def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[str, Any]:
-    """Each arm's success (held-out or in-sample, whichever ``grids`` hold) on the states π0 rarely solves (success < ``threshold``, the
-    selection rule's θ) and on the rest, pooled over seeds: where the gains come from. Both
-    arms regress towards the mean on states picked by π0's own low score, so only the arms'
-    difference on the same states speaks to SIME's claim of rescuing hard states; its CI
-    resamples seeds and states crossed, as the table's do, and averages the part's cells."""
+    """Each arm's success (held-out or in-sample, whichever ``grids`` hold) on the states π0
+    rarely solves (success < ``threshold``, the selection rule's θ) and on the rest, pooled
+    over seeds: where the gains come from. Both arms regress towards the mean on states
+    picked by π0's own low score, so only the arms' difference on the same states speaks to
+    SIME's claim of rescuing hard states; its CI resamples seeds and states crossed, as the
+    table's do, and averages the part's cells."""
 
     def part(mask: np.ndarray) -> dict[str, Any]:
         if not mask.any():
