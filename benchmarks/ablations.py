@@ -8,7 +8,8 @@ of its task and seed what it cannot change: the demos and π0 with its evaluatio
 runs in ``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again;
 finished variants go to ``results/ablations/units/``. ``--report`` writes
 ``results/ablations/{selection,ablation}.{txt,json}`` with the paper's Can-20 gains beside
-ours, and ``rounds.{txt,json,png}``.
+ours, and ``rounds.{txt,json,png}``, and ``training.{txt,json}`` (``train120k``: all three arms
+trained twice as long, beside Table I's same seeds).
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0          # first
     OMP_NUM_THREADS=1 python benchmarks/ablations.py pick-place-wall-v3 selection_random --seed 0
@@ -16,7 +17,8 @@ ours, and ``rounds.{txt,json,png}``.
 
 Cost on 2 cores with the MLP denoiser: a selection or ablation variant is one collection,
 one 60k-step training and two evaluations (about 50 min for pick-place-wall); ``rounds5``
-is four more rounds of both arms (about 80 min a round, 5.5 h per seed). It outlives a
+is four more rounds of both arms (about 80 min a round, 5.5 h per seed); ``train120k`` is a
+whole unit at twice the training (three 120k-step policies, about 3.5 h). These outlive a
 session, so it can be committed round by round: the run folder's results.json is rewritten
 after every round, and
 
@@ -66,7 +68,11 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_sime": ({}, 0.108),  # Table I's SIME arm itself
 }
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
-VARIANTS = {**SELECTION, **ABLATION, **ROUNDS}
+# Twice Table I's training for every policy, π0 included: pick-place-wall's success was still
+# rising at 60k steps and its outcomes were more decided by the state at 120k (results/diversity).
+TRAINING = {"train120k": ({"train": {"iterations": 120_000}}, None)}
+VARIANTS = {**SELECTION, **ABLATION, **ROUNDS, **TRAINING}
+BOTH_ARMS = (*ROUNDS, *TRAINING)
 SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
 
 
@@ -74,12 +80,14 @@ def variant_config(task: str, seed: int, variant: str) -> ImproveConfig:
     if variant not in VARIANTS:
         raise SystemExit(f"unknown variant {variant!r}; expected one of {sorted(VARIANTS)}")
     base = unit_config(task, seed).to_dict()
-    arms = {} if variant in ROUNDS else {"arms": ["sime"]}
+    arms = {} if variant in BOTH_ARMS else {"arms": ["sime"]}
     return ImproveConfig(**merge(base, {**VARIANTS[variant][0], **arms}))
 
 
 def shared_paths(seed: int, variant: str) -> list[str]:
     """What a variant takes over from its Table I unit."""
+    if variant in TRAINING:
+        return ["demos.hdf5"]
     if variant in ROUNDS:
         return ["demos.hdf5", f"seed{seed}/round0", f"seed{seed}/round1"]
     init = f"seed{seed}/round0/init"
@@ -194,6 +202,56 @@ def report() -> None:
     rounds = {task: runs for (task, variant), runs in units.items() if variant in ROUNDS}
     if rounds:
         report_rounds(rounds)
+    training = [training_row(task, runs) for (task, variant), runs in sorted(units.items()) if variant in TRAINING]
+    if training:
+        report_training(training)
+
+
+def training_row(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """All three arms after Table I's training and after twice that, on the same seeds, demos
+    and held-out states, so that every difference is paired."""
+    seeds = [int(s) for u in runs for s in u["results"]["seeds"]]
+    sources = {"60k": [table1_unit(task, seed)["results"] for seed in seeds], "120k": [u["results"] for u in runs]}
+    keys = [(steps, arm) for steps in sources for arm in ("pi0", "baseline", "sime")]
+    grids = [np.stack([per_state(r, arm) for r in sources[steps]]) for steps, arm in keys]
+    boot = bootstrap_means(grids)
+    col = {key: boot[:, i] for i, key in enumerate(keys)}
+    row: dict[str, Any] = {"task": task, "seeds": seeds, "eval_states": grids[0].shape[1]}
+    for steps in sources:
+        for arm in ("pi0", "baseline", "sime"):
+            row[f"{arm}_{steps}"] = float(grids[keys.index((steps, arm))].mean())
+            row[f"{arm}_{steps}_ci"] = list(interval(col[(steps, arm)]))
+        row[f"sime_minus_baseline_{steps}_ci"] = list(interval(col[(steps, "sime")] - col[(steps, "baseline")]))
+        row[f"selected_{steps}"] = {
+            arm: [next(iter(r["seeds"].values()))["rounds"][1][arm]["selected"] for r in sources[steps]]
+            for arm in ("baseline", "sime")
+        }
+    row["pi0_120k_minus_60k_ci"] = list(interval(col[("120k", "pi0")] - col[("60k", "pi0")]))
+    return row
+
+
+def report_training(rows: list[dict[str, Any]]) -> None:
+    (OUT / "training.json").write_text(json.dumps(rows, indent=2))
+    lines = [
+        "training length: every policy trained 60k steps (Table I) or 120k, same seeds, demos and held-out states",
+        "(95% bootstrap CI over seeds and states; pairs share states)",
+        f"{'task':<20}{'steps':>6}{'seeds':>6}  {'pi0':>22}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
+    ]
+    for r in rows:
+        for steps in ("60k", "120k"):
+            cells = [
+                f"{r[f'{a}_{steps}']:.3f} [{r[f'{a}_{steps}_ci'][0]:.3f},{r[f'{a}_{steps}_ci'][1]:.3f}]"
+                for a in ("pi0", "baseline", "sime")
+            ]
+            diff = "[{:+.3f},{:+.3f}]".format(*r[f"sime_minus_baseline_{steps}_ci"])
+            chosen = r[f"selected_{steps}"]
+            lines.append(
+                f"{r['task']:<20}{steps:>6}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
+                f"{chosen['baseline']} / {chosen['sime']}"
+            )
+        lines.append(f"{'':<20}pi0 120k - 60k: [{r['pi0_120k_minus_60k_ci'][0]:+.3f},{r['pi0_120k_minus_60k_ci'][1]:+.3f}]")
+    (OUT / "training.txt").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
 
 
 def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
