@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +38,7 @@ import numpy as np
 from studies import copy_missing
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
-from table1 import per_state, success_per_state, unit_config
+from table1 import per_state, success_per_state, unit_config, wall_clock
 
 from sime.config import ImproveConfig
 from sime.loop import run_improve
@@ -99,9 +98,9 @@ def run_variant(task: str, seed: int, variant: str) -> Path:
         raise SystemExit(f"{variant} is Table I's SIME arm: run benchmarks/table1.py {task} --seed {seed}")
     base, run = TABLE1_RUNS / f"{task}_seed{seed}", RUNS / f"{task}_seed{seed}_{variant}"
     copy_missing(base, run, shared_paths(seed, variant), f"run benchmarks/table1.py {task} --seed {seed} first")
-    start = time.time()
-    results = run_improve(variant_config(task, seed, variant), run)
-    return write_unit(task, seed, variant, {"wall_s": time.time() - start, "finished": True, "results": results})
+    with wall_clock(run) as sessions:
+        results = run_improve(variant_config(task, seed, variant), run)
+    return write_unit(task, seed, variant, {"wall_s": sum(sessions), "finished": True, "results": results})
 
 
 def save_progress(task: str, seed: int, variant: str) -> Path:

@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -85,20 +87,37 @@ def unit_config(task: str, seed: int) -> ImproveConfig:
     return paper_config(task, {**COMMON, **TASKS[task], "seeds": [seed]})
 
 
+@contextmanager
+def wall_clock(run: Path) -> Iterator[list[float]]:
+    """Append this session's wall time to ``run/wall_s.json`` (one entry per session) and yield
+    the list, whole once the block ends. A session killed too hard to write its time (SIGKILL,
+    a machine that went away) left its start in ``run/session_start``; the next session closes
+    it at the newest file the killed one wrote, which a checkpoint every 500 steps keeps close."""
+    log, mark = run / "wall_s.json", run / "session_start"
+    sessions = json.loads(log.read_text()) if log.exists() else []
+    if mark.exists():
+        started = float(mark.read_text())
+        last = max((f.stat().st_mtime for f in run.rglob("*") if f.is_file() and f not in (log, mark)), default=started)
+        sessions.append(round(max(last - started, 0.0), 1))
+    start = time.time()
+    mark.write_text(repr(start))
+    try:
+        yield sessions
+    finally:
+        sessions.append(round(time.time() - start, 1))
+        log.write_text(json.dumps(sessions))
+        mark.unlink()
+
+
 def run_unit(task: str, seed: int) -> Path:
     """Run (or resume) one unit; on success write its results and total wall time."""
     run = RUNS / f"{task}_seed{seed}"
     run.mkdir(parents=True, exist_ok=True)
-    wall_log = run / "wall_s.json"
-    sessions = json.loads(wall_log.read_text()) if wall_log.exists() else []
-    start = time.time()
-    try:
+    with wall_clock(run) as sessions:
         results = run_improve(unit_config(task, seed), run)
-    finally:  # a killed unit still counts the time it spent
-        wall_log.write_text(json.dumps(sessions + [round(time.time() - start, 1)]))
     out = OUT / "units" / f"{task}_seed{seed}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"wall_s": json.loads(wall_log.read_text()), "results": results}, indent=2))
+    out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
     return out
 
 
