@@ -35,7 +35,7 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
     # and on Lift's (seed 0), 100 states
     OMP_NUM_THREADS=1 python benchmarks/diversity.py Lift --max-episode-steps 200 \
         --pi0 runs/table1/Lift_seed0/seed0/round0/init/policy.pt \
-        --settings none,modal_norm0.1_annealed,modal_norm0.3_annealed,action,ddim,modal_norm0.1_reversed,modal_norm0.03_annealed,modal_norm0.3_reversed
+        --settings none,modal_norm0.1_annealed,modal_norm0.3_annealed,action,ddim,modal_norm0.1_reversed,modal_norm0.03_annealed,modal_norm0.3_reversed,modal_norm0.03_reversed
     # pick-place-wall's own π0 trained twice as long (the 120k rows):
     OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp --iterations 120000 --states 100 \
         --max-episode-steps 300 --curve 60000,90000,120000 --curve-states 50 --settings none,modal_norm0.1_annealed
