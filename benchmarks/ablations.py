@@ -172,6 +172,17 @@ def table1_unit(task: str, seed: int) -> dict[str, Any]:
     return json.loads((TABLE1 / "units" / f"{task}_seed{seed}.json").read_text())
 
 
+def with_ci(row: dict[str, Any], key: str) -> str:
+    """``row[key]`` with its interval ``row[key + "_ci"]``, as the text tables print them."""
+    low, high = row[f"{key}_ci"]
+    return f"{row[key]:.3f} [{low:.3f},{high:.3f}]"
+
+
+def signed(ci: list[float]) -> str:
+    """An interval of a difference, signs shown."""
+    return "[{:+.3f},{:+.3f}]".format(*ci)
+
+
 def report() -> None:
     units = load_units()
     for table, variants in (("selection", SELECTION), ("ablation", ABLATION)):
@@ -189,8 +200,7 @@ def report() -> None:
         for r in rows:
             gain = f"{r['sime_gain'] * 100:+.1f}%" if r["sime_gain"] is not None else "-"
             paper = f"{r['paper_gain_can20'] * 100:+.1f}%" if r["paper_gain_can20"] is not None else "-"
-            cell = f"{r['sime']:.3f} [{r['sime_ci'][0]:.3f},{r['sime_ci'][1]:.3f}]"
-            diff = "[{:+.3f},{:+.3f}]".format(*r["minus_table1_sime_ci"])
+            cell, diff = with_ci(r, "sime"), signed(r["minus_table1_sime_ci"])
             lines.append(
                 f"{r['task']:<20}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}  "
                 f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {r['selected']}  "
@@ -238,17 +248,14 @@ def report_training(rows: list[dict[str, Any]]) -> None:
     ]
     for r in rows:
         for steps in ("60k", "120k"):
-            cells = [
-                f"{r[f'{a}_{steps}']:.3f} [{r[f'{a}_{steps}_ci'][0]:.3f},{r[f'{a}_{steps}_ci'][1]:.3f}]"
-                for a in ("pi0", "baseline", "sime")
-            ]
-            diff = "[{:+.3f},{:+.3f}]".format(*r[f"sime_minus_baseline_{steps}_ci"])
+            cells = [with_ci(r, f"{arm}_{steps}") for arm in ("pi0", "baseline", "sime")]
+            diff = signed(r[f"sime_minus_baseline_{steps}_ci"])
             chosen = r[f"selected_{steps}"]
             lines.append(
                 f"{r['task']:<20}{steps:>6}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
                 f"{chosen['baseline']} / {chosen['sime']}"
             )
-        lines.append(f"{'':<20}pi0 120k - 60k: [{r['pi0_120k_minus_60k_ci'][0]:+.3f},{r['pi0_120k_minus_60k_ci'][1]:+.3f}]")
+        lines.append(f"{'':<20}pi0 120k - 60k: {signed(r['pi0_120k_minus_60k_ci'])}")
     (OUT / "training.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -289,8 +296,8 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
         f"{'task':<20}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
     ]
     for r in rows:
-        cells = [f"{r[arm]:.3f} [{r[arm + '_ci'][0]:.3f},{r[arm + '_ci'][1]:.3f}]" for arm in ("baseline", "sime")]
-        diff = "[{:+.3f},{:+.3f}]".format(*r["sime_minus_baseline_ci"])
+        cells = [with_ci(r, arm) for arm in ("baseline", "sime")]
+        diff = signed(r["sime_minus_baseline_ci"])
         lines.append(
             f"{r['task']:<20}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
             f"{r['selected']['baseline']} / {r['selected']['sime']}"
