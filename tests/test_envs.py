@@ -112,7 +112,7 @@ def test_each_strategy_solves_the_task_on_its_own(task, strategy):
     env = make_env(task)
     expert = make_expert(task, strategy=strategy)
     states = 1 if task in ("Lift", "Can") else 3
-    # Square's insertion misses at times (78 % left, 90 % right over 50 states,
+    # Square's insertion misses at times (88 % left, 92 % right over 50 states,
     # benchmarks/results/strategies.json), and which states it misses moves with numba/scipy builds.
     required = 2 if task == "Square" else states
     outcomes = []
@@ -122,6 +122,19 @@ def test_each_strategy_solves_the_task_on_its_own(task, strategy):
         assert episode.metadata["strategy"] == strategy
     assert sum(outcomes) >= required, f"{task} {strategy}: successes {outcomes}, need {required}"
     env.close()
+
+
+@pytest.mark.parametrize("task", ["Lift", "Can", "Square"])
+def test_by_state_strategies_split_the_object_placement_range(task):
+    # by_state demos take the side the object lies on: a middle off the placement range's
+    # centre would give every demo the same strategy (Square's did, before it was measured)
+    env, expert = make_env(task), make_expert(task)
+    sides = []
+    for s in range(16):
+        env.reset(seed=s)
+        sides.append(expert.side_coordinate(env.unwrapped) > 0)
+    env.close()
+    assert 0.2 <= np.mean(sides) <= 0.8, f"{task}: share of states on the left {np.mean(sides)}"
 
 
 def test_strategies_take_different_paths_and_nuisance_is_off_by_default():

@@ -255,7 +255,8 @@ class SquareExpert(WaypointExpert):
 
     def side_coordinate(self, env: RobomimicEnv) -> float:
         suite = env.suite
-        return float(suite.sim.data.body_xpos[suite.obj_body_id["SquareNut"]][1] - suite.table_offset[1] - 0.1)
+        # robosuite places the square nut at y in [0.11, 0.225] from the table's centre
+        return float(suite.sim.data.body_xpos[suite.obj_body_id["SquareNut"]][1] - suite.table_offset[1] - 0.1675)
 
     def plan(self, env: RobomimicEnv, rng: np.random.Generator) -> list[Waypoint]:
         suite, model = env.suite, env.suite.sim.model
@@ -278,9 +279,11 @@ class SquareExpert(WaypointExpert):
             Waypoint(handle, -1.0, yaw, tolerance=0.006),
             Waypoint(handle, 1.0, hold=self.hold()),
             Waypoint(lambda: np.append(self.eef_pos()[:2], carry), 1.0, tolerance=0.02),
-            Waypoint(over_peg(carry), 1.0, square_up, tolerance=0.006, max_steps=200),
+            Waypoint(over_peg(carry), 1.0, square_up, tolerance=0.002, max_steps=200),
             Waypoint(over_peg(table + 0.06), 1.0, square_up, tolerance=0.008),
             Waypoint(over_peg(table + 0.06), -1.0, hold=12),
+            # a nut that tilts in the grasp can stick on the peg after release: press it down
+            Waypoint(lambda: np.append(self.eef_pos()[:2], table + 0.02), -1.0, hold=40),
         ]
 
 
