@@ -279,6 +279,7 @@ class SquareExpert(WaypointExpert):
             Waypoint(handle, -1.0, yaw, tolerance=0.006),
             Waypoint(handle, 1.0, hold=self.hold()),
             Waypoint(lambda: np.append(self.eef_pos()[:2], carry), 1.0, tolerance=0.02),
+            # centred to 2 mm before lowering (6 mm before; measured together with the press below)
             Waypoint(over_peg(carry), 1.0, square_up, tolerance=0.002, max_steps=200),
             Waypoint(over_peg(table + 0.06), 1.0, square_up, tolerance=0.008),
             Waypoint(over_peg(table + 0.06), -1.0, hold=12),
