@@ -77,6 +77,8 @@ TASKS: dict[str, dict[str, Any]] = {
     "reach-wall-v3": {"max_episode_steps": 200},
     "Lift": {"max_episode_steps": 200},
     "Can": {"max_episode_steps": 300},
+    # the paper's limit: the expert's successes take 210-250 steps, its slowest near 400
+    "Square": {"max_episode_steps": 400},
 }
 
 

@@ -112,7 +112,7 @@ def test_each_strategy_solves_the_task_on_its_own(task, strategy):
     env = make_env(task)
     expert = make_expert(task, strategy=strategy)
     states = 1 if task in ("Lift", "Can") else 3
-    # Square's insertion misses at times (88 % left, 92 % right over 50 states,
+    # Square's insertion misses at times (94 % left, 92 % right over 50 states,
     # benchmarks/results/strategies.json), and which states it misses moves with numba/scipy builds.
     required = 2 if task == "Square" else states
     outcomes = []

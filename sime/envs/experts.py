@@ -276,7 +276,11 @@ class SquareExpert(WaypointExpert):
         return [
             self.via(handle, height),
             Waypoint(lambda: handle() + [0, 0, height], -1.0, yaw, tolerance=0.012),
-            Waypoint(handle, -1.0, yaw, tolerance=0.006),
+            # settle: the arm reaches the hover point still moving and coasted 3-4 cm past it,
+            # landing a finger on the nut's ring (descents stalled for 120 steps)
+            Waypoint(lambda: handle() + [0, 0, height], -1.0, yaw, hold=20),
+            # fingertips rest on the table about 5 mm above the handle target: 8 mm ends the descent
+            Waypoint(handle, -1.0, yaw, tolerance=0.008),
             Waypoint(handle, 1.0, hold=self.hold()),
             Waypoint(lambda: np.append(self.eef_pos()[:2], carry), 1.0, tolerance=0.02),
             # centred to 2 mm before lowering (6 mm before; measured together with the press below)
