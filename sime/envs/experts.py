@@ -250,8 +250,8 @@ class CanExpert(WaypointExpert):
 
 
 class SquareExpert(WaypointExpert):
-    """Via point beside the nut's handle → above it at the handle's yaw → descend → close →
-    lift → centre the nut over the square peg → lower it down the peg → open."""
+    """Via point beside the nut's handle → above it at the handle's yaw → settle → descend →
+    close → lift → centre the nut over the square peg → lower it down the peg → open → press."""
 
     def side_coordinate(self, env: RobomimicEnv) -> float:
         suite = env.suite
