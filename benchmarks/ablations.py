@@ -38,7 +38,7 @@ import numpy as np
 from studies import copy_missing
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
-from table1 import per_state, success_per_state, unit_config, wall_clock
+from table1 import per_state, signed, success_per_state, unit_config, wall_clock, with_ci
 
 from sime.config import ImproveConfig
 from sime.loop import run_improve
@@ -170,17 +170,6 @@ def round1(unit: dict[str, Any]) -> dict[str, Any]:
 
 def table1_unit(task: str, seed: int) -> dict[str, Any]:
     return json.loads((TABLE1 / "units" / f"{task}_seed{seed}.json").read_text())
-
-
-def with_ci(row: dict[str, Any], key: str) -> str:
-    """``row[key]`` with its interval ``row[key + "_ci"]``, as the text tables print them."""
-    low, high = row[f"{key}_ci"]
-    return f"{row[key]:.3f} [{low:.3f},{high:.3f}]"
-
-
-def signed(ci: list[float]) -> str:
-    """An interval of a difference, signs shown."""
-    return "[{:+.3f},{:+.3f}]".format(*ci)
 
 
 def report() -> None:

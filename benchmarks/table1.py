@@ -265,6 +265,17 @@ def report() -> str:
     return text
 
 
+def with_ci(row: dict[str, Any], key: str) -> str:
+    """``row[key]`` with its interval ``row[key + "_ci"]``, as the text tables print them."""
+    low, high = row[f"{key}_ci"]
+    return f"{row[key]:.3f} [{low:.3f},{high:.3f}]"
+
+
+def signed(ci: list[float]) -> str:
+    """An interval of a difference, signs shown."""
+    return "[{:+.3f},{:+.3f}]".format(*ci)
+
+
 def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
     lines = [
         "Table I at CPU scale: success on held-out states (95% bootstrap CI over seeds and states);",
@@ -274,10 +285,9 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
     for r in records:
         cells = []
         for arm in ARMS:
-            low, high = r[f"{arm}_ci"]
             gain = "" if arm == "pi0" else f" {r[f'{arm}_gain'] * 100:+5.1f}%" if r[f"{arm}_gain"] is not None else ""
-            cells.append(f"{r[arm]:.3f} [{low:.3f},{high:.3f}]{gain}")
-        diff = "[{:+.3f},{:+.3f}]".format(*r["sime_minus_baseline_ci"])
+            cells.append(with_ci(r, arm) + gain)
+        diff = signed(r["sime_minus_baseline_ci"])
         paper = "/".join(f"{v:.3f}" for v in PAPER[r["task"]]) if r["task"] in PAPER else "-"
         lines.append(
             f"{r['task']:<20}{len(r['seeds']):>6}{r['eval_states']:>5}x{r['eval_attempts']:<3}  "
