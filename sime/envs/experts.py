@@ -269,16 +269,17 @@ class SquareExpert(WaypointExpert):
         height = self.vary(0.06, 0.12)
         carry = table + self.vary(0.16, 0.2)
         handle = lambda: np.array(suite.sim.data.site_xpos[handle_site]) + offset  # noqa: E731
+        hover = lambda: handle() + [0, 0, height]  # noqa: E731
         yaw = self.grasp_yaw(lambda: self.body_yaw(nut) + np.pi / 2, np.pi)
         over_peg = lambda z: lambda: np.append(peg_goal + self.eef_pos()[:2] - self.body_pos(nut)[:2], z)  # noqa: E731
         # turn the held nut so that its square hole lines up with the square peg
         square_up = lambda: self.eef_yaw() + _wrap(self.body_yaw(suite.peg1_body_id) - self.body_yaw(nut), np.pi / 2)  # noqa: E731
         return [
             self.via(handle, height),
-            Waypoint(lambda: handle() + [0, 0, height], -1.0, yaw, tolerance=0.012),
+            Waypoint(hover, -1.0, yaw, tolerance=0.012),
             # settle: the arm reaches the hover point still moving and coasted 3-4 cm past it,
             # landing a finger on the nut's ring (descents stalled for 120 steps)
-            Waypoint(lambda: handle() + [0, 0, height], -1.0, yaw, hold=20),
+            Waypoint(hover, -1.0, yaw, hold=20),
             # fingertips rest on the table about 5 mm above the handle target: 8 mm ends the descent
             Waypoint(handle, -1.0, yaw, tolerance=0.008),
             Waypoint(handle, 1.0, hold=self.hold()),
