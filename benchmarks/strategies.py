@@ -6,7 +6,7 @@ default); then ``--demos`` demonstrations are collected as ``sime demos`` collec
 per task in ``results/strategies.json``, so tasks can be run one at a time.
 
     OMP_NUM_THREADS=1 python benchmarks/strategies.py [TASK ...] [--states 50] [--demos 20]
-    # Lift, Can, Square, reach-wall-v3, pick-place-wall-v3: about 15 minutes on one core
+    # Lift, Can, Square and the three Meta-World wall tasks: about 15 minutes on one core
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from sime.envs.demos import collect_demos, record_expert_episode
 from sime.envs.experts import make_expert
 
 OUT = Path(__file__).parent / "results" / "strategies.json"
-TASKS = ["Lift", "Can", "Square", "reach-wall-v3", "pick-place-wall-v3"]
+TASKS = ["Lift", "Can", "Square", "reach-wall-v3", "pick-place-wall-v3", "push-wall-v3"]
 
 
 def measure(task: str, states: int, demos: int) -> dict:

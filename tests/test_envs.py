@@ -102,9 +102,11 @@ def test_experts_solve_a_handful_of_states(task, states):
     assert len({len(d) for d in demos}) > 1 or states == 1  # different states, different lengths
 
 
-STRATEGIES = [("Lift", "left"), ("Lift", "right"), ("Can", "left"), ("Can", "right"), ("Square", "left"), ("Square", "right")] + [
-    (task, strategy) for task in ("reach-wall-v3", "pick-place-wall-v3") for strategy in ("over", "left", "right")
-]
+STRATEGIES = (
+    [("Lift", "left"), ("Lift", "right"), ("Can", "left"), ("Can", "right"), ("Square", "left"), ("Square", "right")]
+    + [(task, strategy) for task in ("reach-wall-v3", "pick-place-wall-v3") for strategy in ("over", "left", "right")]
+    + [("push-wall-v3", "left"), ("push-wall-v3", "right")]
+)
 
 
 @pytest.mark.parametrize("task,strategy", STRATEGIES)
@@ -167,6 +169,21 @@ def test_demo_sets_take_strategies_in_turn_or_from_the_state():
     assert len({d.metadata["strategy"] for d in demos}) > 1
     with pytest.raises(ValueError, match="'random'"):
         collect_demos("pick-place-wall-v3", 1, strategies="random")
+
+
+def test_push_wall_demos_go_round_the_end_the_puck_lies_nearer_and_keep_it_low():
+    demos = collect_demos("push-wall-v3", 6, seed=0, progress=False)
+    for demo in demos:
+        x = demo.observations["obs"][0, 4]
+        expected = "left" if x < -0.005 else "right" if x > 0.005 else demo.metadata["strategy"]
+        assert demo.metadata["strategy"] == expected, (x, demo.metadata["strategy"])
+        puck = demo.observations["obs"][:, 4:7]
+        # past the wall's end it is on (x in [-0.02, 0.22]), and never lifted over its 0.12 m
+        assert (puck[:, 0].min() < -0.06) if expected == "left" else (puck[:, 0].max() > 0.26)
+        assert puck[:, 2].max() < 0.1 and demo.success
+    assert len({d.metadata["strategy"] for d in demos}) == 2
+    with pytest.raises(ValueError, match="strategies \\('left', 'right'\\), got 'over'"):
+        make_expert("push-wall-v3", strategy="over")
 
 
 def test_demo_file_round_trips_and_restores_its_states(tmp_path):

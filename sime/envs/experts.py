@@ -298,13 +298,19 @@ class MetaWorldWallExpert:
     ``over`` it, around its ``left`` end or around its ``right`` end.
 
     ``reach-wall-v3`` moves the hand there; ``pick-place-wall-v3`` grasps the puck first and
-    carries it. Each strategy alone solves ≥ 98 % of states (``benchmarks/strategies.py``).
+    carries it; ``push-wall-v3`` grasps it and slides it along the table, so only around the
+    wall's ends. Each strategy alone solves ≥ 98 % of states (``benchmarks/strategies.py``).
     With ``by_state`` the strategy follows the state as a person's would: left when the goal
-    (reach) or the puck (pick-place) lies left (x < −THIRD), right when it lies right
-    (x > THIRD), over in between, drawn at random within ``BAND`` of each boundary.
+    (reach) or the puck lies left (x < −THIRD), right when it lies right (x > THIRD), over in
+    between (push-wall: left below x = 0, right above), drawn at random within ``BAND`` of
+    each boundary.
     """
 
-    strategies = ("over", "left", "right")
+    STRATEGIES = {
+        "reach-wall-v3": ("over", "left", "right"),
+        "pick-place-wall-v3": ("over", "left", "right"),
+        "push-wall-v3": ("left", "right"),
+    }
     THIRD = 0.017  # m: placements span x ∈ [−0.05, 0.05]
     BAND = 0.005
     WALL_X = (-0.02, 0.22)
@@ -313,15 +319,17 @@ class MetaWorldWallExpert:
     GAIN = 10.0  # P gain on position error, as Meta-World's own experts
 
     def __init__(self, task: str, strategy: str | None = None, nuisance: bool = False, by_state: bool = False):
-        if task not in ("reach-wall-v3", "pick-place-wall-v3"):
-            raise ValueError(f"MetaWorldWallExpert plays reach-wall-v3 or pick-place-wall-v3, got {task!r}")
+        if task not in self.STRATEGIES:
+            raise ValueError(f"MetaWorldWallExpert plays {sorted(self.STRATEGIES)}, got {task!r}")
         self.task, self.nuisance, self.by_state = task, nuisance, by_state
+        self.strategies = self.STRATEGIES[task]
         self.fixed_strategy = _check_strategy(self, strategy)
 
     def choose(self, env: Any, rng: np.random.Generator) -> str:
         obs = env._mw._get_obs()
         x = (obs[-3] if self.task == "reach-wall-v3" else obs[4]) + rng.uniform(-self.BAND, self.BAND)
-        return "left" if x < -self.THIRD else "right" if x > self.THIRD else "over"
+        middle = 0.0 if "over" not in self.strategies else self.THIRD
+        return "left" if x < -middle else "right" if x > middle else "over"
 
     def reset(self, env: Any, rng: np.random.Generator) -> None:
         self.strategy = _draw_strategy(self, env, rng)
@@ -354,12 +362,16 @@ class MetaWorldWallExpert:
             self.held += 1
             self.phase = "carry" if self.held >= 10 else self.phase
         else:
-            carried = self.task == "pick-place-wall-v3"
+            carried = self.task != "reach-wall-v3"
             point = puck if carried else hand
             self.start = point.copy() if self.start is None else self.start
-            route = self._route(goal, 0.05 if carried else max(goal[2], 0.15))
+            # a pushed puck stays at the height it rests at; a carried one clears the table
+            height = {"push-wall-v3": self.start[2], "pick-place-wall-v3": 0.05}.get(self.task, max(goal[2], 0.15))
+            route = self._route(goal, height)
             waypoint = route[self.waypoint]
-            if self.waypoint < len(route) - 1 and np.linalg.norm(waypoint - point) < 0.02:
+            # far from the base the arm cannot keep a pushed puck on the table: steer it in x-y only
+            gap = (waypoint - point)[:2] if self.task == "push-wall-v3" else waypoint - point
+            if self.waypoint < len(route) - 1 and np.linalg.norm(gap) < 0.02:
                 self.waypoint += 1
             target = hand + (waypoint - point)  # the hand moves what it holds by the same amount
             grip = 1.0 if carried else -1.0
@@ -377,7 +389,7 @@ def make_expert(task: str, strategy: str | None = None, nuisance: bool = False, 
     experts = {"Lift": LiftExpert, "Can": CanExpert, "Square": SquareExpert}
     if task in experts:
         return experts[task](strategy, nuisance, by_state)
-    if task in ("reach-wall-v3", "pick-place-wall-v3"):
+    if task in MetaWorldWallExpert.STRATEGIES:
         return MetaWorldWallExpert(task, strategy, nuisance, by_state)
     if task.endswith("-v3"):
         return MetaWorldExpert(task, strategy, nuisance, by_state)
