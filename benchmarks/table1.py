@@ -7,6 +7,7 @@ command runs again. A finished unit's results and wall time go to
 ``results/table1/units/<task>_seed<seed>.json``; ``--report`` gathers every finished unit
 into ``results/table1/summary.json`` (one record per task), ``table.txt`` (the paper's
 numbers beside ours) and ``table1.png``, so results accumulate across runs and machines.
+A wall-task unit also writes the route of every round-0 attempt (``benchmarks/modes.py``).
 
 Confidence intervals are 95 % bootstrap intervals over training seeds and evaluation states
 (:func:`sime.metrics.bootstrap_means`); arms share seeds and evaluation states, so the
@@ -27,9 +28,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import modes
 import numpy as np
 
 from sime.config import ImproveConfig
+from sime.envs.experts import MetaWorldWallExpert
 from sime.loop import run_improve
 from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd, units_for_power
 from sime.protocol import paper_config
@@ -120,6 +123,8 @@ def run_unit(task: str, seed: int) -> Path:
     out = OUT / "units" / f"{task}_seed{seed}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
+    if task in MetaWorldWallExpert.STRATEGIES:  # the routes need the run folder's episodes
+        modes.write_unit(run)
     return out
 
 

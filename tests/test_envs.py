@@ -10,7 +10,7 @@ pytest.importorskip("metaworld")
 from sime import MultiAttemptWrapper  # noqa: E402
 from sime.envs import MetaWorldEnv, RobomimicEnv, env_id, low_dim_keys, make_env  # noqa: E402
 from sime.envs.demos import collect_demos, record_expert_episode, write_demos  # noqa: E402
-from sime.envs.experts import make_expert  # noqa: E402
+from sime.envs.experts import MetaWorldWallExpert, make_expert  # noqa: E402
 from sime.storage import read_env_args, read_hdf5  # noqa: E402
 
 OBS_DIMS = {"Lift": 19, "Can": 23, "Square": 23, "Transport": 59, "ToolHang": 53}
@@ -122,6 +122,8 @@ def test_each_strategy_solves_the_task_on_its_own(task, strategy):
         episode = record_expert_episode(env, expert, seed=20_000 + s, rng=np.random.default_rng(s))
         outcomes.append(episode.success)
         assert episode.metadata["strategy"] == strategy
+        if task in MetaWorldWallExpert.STRATEGIES:
+            assert MetaWorldWallExpert.route_taken(episode.observations["obs"][:, :3]) == strategy
     assert sum(outcomes) >= required, f"{task} {strategy}: successes {outcomes}, need {required}"
     env.close()
 
@@ -169,6 +171,18 @@ def test_demo_sets_take_strategies_in_turn_or_from_the_state():
     assert len({d.metadata["strategy"] for d in demos}) > 1
     with pytest.raises(ValueError, match="'random'"):
         collect_demos("pick-place-wall-v3", 1, strategies="random")
+
+
+def test_route_taken_reads_where_the_hand_crosses_the_wall():
+    def path(x, z):  # straight from the start side (y = 0.6) to the far side (y = 0.9)
+        return np.column_stack([np.full(7, x), np.linspace(0.6, 0.9, 7), np.full(7, z)])
+
+    route = MetaWorldWallExpert.route_taken
+    assert [route(path(-0.09, 0.05)), route(path(0.29, 0.05)), route(path(0.1, 0.3))] == ["left", "right", "over"]
+    assert route(path(-0.03, 0.3)) == "over" and route(path(0.0, 0.08)) == "left"  # low inside the span: round an end
+    assert route(path(0.1, 0.3)[:3]) == "none"
+    with pytest.raises(ValueError, match=r"\(T, 3\), got \(7, 2\)"):
+        route(path(0.1, 0.3)[:, :2])
 
 
 def test_push_wall_demos_go_round_the_end_the_puck_lies_nearer_and_keep_it_low():

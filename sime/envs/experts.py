@@ -314,6 +314,11 @@ class MetaWorldWallExpert:
     THIRD = 0.017  # m: placements span x ∈ [−0.05, 0.05]
     BAND = 0.005
     WALL_X = (-0.02, 0.22)
+    WALL_Y = 0.75
+    # the over route crosses at its start's x, up to 3 cm past the wall's left end; round an
+    # end the route passes CLEARANCE beyond it. The wall's top is at 0.12 m; the fingers hang below the hand.
+    END_MARGIN = 0.035
+    OVER_MIN = 0.15
     CLEARANCE = 0.07  # m beside the wall's end
     OVER_Z = 0.30  # m, above the wall and the arm's sweep
     GAIN = 10.0  # P gain on position error, as Meta-World's own experts
@@ -339,6 +344,26 @@ class MetaWorldWallExpert:
         self.held = 0
         self.gain = self.GAIN * (float(rng.uniform(0.5, 1.0)) if self.nuisance else 1.0)
         self.start = None
+
+    @classmethod
+    def route_taken(cls, hand: np.ndarray) -> str:
+        """Which way a hand path of shape (T, 3) went past the wall: ``over``, ``left``,
+        ``right``, or ``none`` if it never reached the wall's far side (y > 0.75).
+
+        Judged where the hand first crosses the wall's plane: beyond an end by more than
+        ``END_MARGIN`` it went round that end; within that span it went over if it was
+        above ``OVER_MIN`` and otherwise slipped round the nearer end."""
+        hand = np.asarray(hand, np.float64)
+        if hand.ndim != 2 or hand.shape[1] != 3:
+            raise ValueError(f"hand must have shape (T, 3), got {hand.shape}")
+        beyond = np.flatnonzero(hand[:, 1] > cls.WALL_Y)
+        if len(beyond) == 0:
+            return "none"
+        x, _, z = hand[beyond[0]]
+        low, high = cls.WALL_X
+        if x < low - cls.END_MARGIN or x > high + cls.END_MARGIN or z < cls.OVER_MIN:
+            return "left" if x < (low + high) / 2 else "right"
+        return "over"
 
     def _route(self, goal: np.ndarray, height: float) -> list[np.ndarray]:
         if self.strategy == "over":
