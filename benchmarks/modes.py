@@ -4,19 +4,22 @@ The paper's premise (Introduction; Method, "Modal-level exploration") is that π
 to one mode per state and that noise on its conditioning makes it try another. On the
 Meta-World wall tasks a mode can be read off the path: over the wall, round its left end or
 round its right end (:meth:`MetaWorldWallExpert.route_taken`). For a Table I unit this
-reads round 0 of its run folder — π0's in-sample evaluation (noise-free, on the collection
-states), the baseline arm's collection (noise-free) and the SIME arm's (modal noise) —
-names the route of every attempt, and reports per arm:
+reads round 0 of its run folder — π0's in-sample evaluation (5 noise-free attempts on
+each collection state) and the SIME arm's collection (modal noise, same states) — names
+the route of every attempt, and reports per arm:
 
 - ``routes`` and ``success_by_route``: the share of attempts per route and their success;
-- ``novel``: the share of attempts that took a route π0 never took from that state in its
-  5 attempts, and ``novel_success``, their success. The baseline's share is π0's own
-  variability; SIME's excess over it is what the noise adds;
 - ``multi_route_states``: the share of states whose attempts took two routes or more
-  (collections stop early on states that can no longer be selected, so they have fewer
-  attempts there than π0's 5);
+  (SIME's collection stops early on states that can no longer be selected, so it has
+  fewer attempts there than π0's 5);
+- ``novel`` (SIME): the share of attempts on a route π0 never took from that state, and
+  ``novel_success``, their success;
 - ``selected``: the attempts inter-demo selection keeps (successes from states below θ),
-  with their routes and the share of them on a novel route.
+  with their routes and, for SIME, the share on a novel route.
+
+The baseline arm's round-0 collection is not read: it replays π0's in-sample attempts
+(same policy, states and per-attempt noise seeds, :mod:`sime.rng`), so π0's row is the
+baseline's, and π0's ``selected`` is what the baseline selects.
 
     python benchmarks/modes.py runs/table1/pick-place-wall-v3_seed4 [RUN ...]
         # one JSON per unit in results/modes/, then results/modes/table.txt and modes.png over all
@@ -44,12 +47,8 @@ from sime.storage import read_hdf5
 
 OUT = Path(__file__).parent / "results" / "modes"
 ROUTES = ("over", "left", "right", "none")
-# round 0 of a unit: what each arm's attempts were, and where they are stored
-SOURCES = {
-    "pi0": "round0/init/eval_in_sample.hdf5",
-    "baseline": "round0/baseline/collect.hdf5",
-    "sime": "round0/sime/collect.hdf5",
-}
+# round 0 of a unit: where π0's and the SIME arm's attempts on the collection states are stored
+SOURCES = {"pi0": "round0/init/eval_in_sample.hdf5", "sime": "round0/sime/collect.hdf5"}
 
 
 def routes_of(episodes: Sequence[Episode]) -> list[str]:
@@ -72,18 +71,15 @@ def arm_summary(episodes: Sequence[Episode], pi0_routes: dict[int, set[str]] | N
         },
         "multi_route_states": float(np.mean([len(r) > 1 for r in by_state.values()])),
     }
+    kept = {id(ep) for ep in inter_demo(threshold)(episodes)}
+    summary["selected"] = {"attempts": len(kept), "routes": shares([q for ep, q in zip(episodes, routes) if id(ep) in kept])}
     if pi0_routes is not None:
         novel = [route not in pi0_routes[ep.initial_state_id] for ep, route in zip(episodes, routes)]
         summary["novel"] = float(np.mean(novel))
         wins = [ep.success for ep, n in zip(episodes, novel) if n]
         summary["novel_success"] = float(np.mean(wins)) if wins else None
-        kept = {id(ep) for ep in inter_demo(threshold)(episodes)}
-        chosen = [(route, n) for ep, route, n in zip(episodes, routes, novel) if id(ep) in kept]
-        summary["selected"] = {
-            "attempts": len(chosen),
-            "routes": shares([route for route, _ in chosen]),
-            "novel": float(np.mean([n for _, n in chosen])) if chosen else None,
-        }
+        chosen = [n for ep, n in zip(episodes, novel) if id(ep) in kept]
+        summary["selected"]["novel"] = float(np.mean(chosen)) if chosen else None
     return summary
 
 
@@ -108,8 +104,7 @@ def unit_modes(run: Path) -> dict[str, Any]:
         pi0_routes[ep.initial_state_id].add(route)
     result = {"task": cfg["task"], "seed": seed, "threshold": cfg["threshold"], "sources": SOURCES}
     result["pi0"] = arm_summary(episodes["pi0"], None, cfg["threshold"])
-    for arm in ("baseline", "sime"):
-        result[arm] = arm_summary(episodes[arm], pi0_routes, cfg["threshold"])
+    result["sime"] = arm_summary(episodes["sime"], pi0_routes, cfg["threshold"])
     return result
 
 
@@ -127,19 +122,19 @@ def report() -> None:
     if not units:
         raise SystemExit(f"no unit in {OUT}: run this script on a Table I run folder first")
     lines = [
-        "Routes round the wall, round 0 of Table I units: pi0 = its 5 in-sample attempts per collection state;",
-        "baseline / SIME = their collections on the same 100 states (noise-free / modal noise, early-stopped).",
+        "Routes round the wall, round 0 of Table I units: pi0 = its 5 noise-free in-sample attempts per collection",
+        "state (the baseline's collection replays them); SIME = its collection on the same 100 states (early-stopped).",
         "novel = attempts on a route pi0 never took from that state; selected = successes from states below theta",
         f"{'unit':24} {'arm':9} {'attempts':>8}  {'over/left/right/none':23} {'multi-route':>11} "
         f"{'novel':>6} {'novel SR':>8}  {'selected':>8} {'sel. novel':>10}",
     ]
     for u in units:
-        for arm in ("pi0", "baseline", "sime"):
+        for arm in ("pi0", "sime"):
             s = u[arm]
             routes = "/".join(f"{s['routes'].get(r, 0):.2f}" for r in ROUTES)
             novel = f"{s['novel']:6.3f} {fmt(s['novel_success']):>8}" if "novel" in s else f"{'-':>6} {'-':>8}"
-            sel = s.get("selected")
-            chosen = f"{sel['attempts']:8d} {fmt(sel['novel']):>10}" if sel else f"{'-':>8} {'-':>10}"
+            sel = s["selected"]
+            chosen = f"{sel['attempts']:8d} {fmt(sel.get('novel')):>10}"
             unit = f"{u['task']} seed{u['seed']}"
             lines.append(f"{unit:24} {arm:9} {s['attempts']:8d}  {routes:23} {s['multi_route_states']:11.3f} {novel}  {chosen}")
     (OUT / "table.txt").write_text("\n".join(lines) + "\n")
@@ -157,13 +152,13 @@ def plot(units: list[dict[str, Any]]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(1.6 + 1.2 * len(units), 3.2))
-    bottoms = np.zeros(3 * len(units))
+    fig, ax = plt.subplots(figsize=(1.6 + 0.8 * len(units), 3.2))
+    bottoms = np.zeros(2 * len(units))
     for i, route in enumerate(ROUTES):
-        heights = [u[arm]["routes"].get(route, 0.0) for u in units for arm in ("pi0", "baseline", "sime")]
+        heights = [u[arm]["routes"].get(route, 0.0) for u in units for arm in ("pi0", "sime")]
         ax.bar(range(len(heights)), heights, bottom=bottoms, label=route, color=f"C{i}")
         bottoms += heights
-    labels = [f"{arm}\n{u['task'].removesuffix('-v3')} s{u['seed']}" for u in units for arm in ("pi0", "base", "SIME")]
+    labels = [f"{arm}\n{u['task'].removesuffix('-v3')} s{u['seed']}" for u in units for arm in ("pi0", "SIME")]
     ax.set_xticks(range(len(labels)), labels, fontsize=6)
     ax.set_ylabel("share of attempts")
     ax.set_title("route round the wall, round 0", fontsize=9)
