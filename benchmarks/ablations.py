@@ -4,7 +4,11 @@ A *variant* changes one thing of a Table I unit (benchmarks/table1.py: same task
 demos, π0 and evaluation states). Selection and ablation variants run the SIME arm only;
 the rounds variant runs both arms for five rounds. Each variant takes from the Table I unit
 of its task and seed what it cannot change: the demos and π0 with its evaluations, and for
-``rounds5`` the whole of round 0 and 1. So the Table I unit must have run first. A variant
+``rounds5`` the whole of round 0 and 1. So the Table I unit must have run first; where its
+run folder is gone (a new checkout keeps ``results/`` but not ``runs/``) the variant rebuilds
+those from the same seeds and records in ``pi0_equals_table1`` whether π0's evaluations
+came out equal to the committed unit's (training and rollouts are deterministic on one
+machine: the pairing holds only if they did). A variant
 runs in ``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again;
 finished variants go to ``results/ablations/units/``. ``--report`` writes
 ``results/ablations/{selection,ablation}.{txt,json}`` with the paper's Can-20 gains beside
@@ -96,11 +100,35 @@ def shared_paths(seed: int, variant: str) -> list[str]:
 def run_variant(task: str, seed: int, variant: str) -> Path:
     if variant in SAME_AS_TABLE1:
         raise SystemExit(f"{variant} is Table I's SIME arm: run benchmarks/table1.py {task} --seed {seed}")
+    table1_unit = TABLE1 / "units" / f"{task}_seed{seed}.json"
+    if not table1_unit.exists():
+        raise SystemExit(f"{table1_unit} is missing: run benchmarks/table1.py {task} --seed {seed} first")
     base, run = TABLE1_RUNS / f"{task}_seed{seed}", RUNS / f"{task}_seed{seed}_{variant}"
-    copy_missing(base, run, shared_paths(seed, variant), f"run benchmarks/table1.py {task} --seed {seed} first")
+    shared = shared_paths(seed, variant)
+    rebuilt = not all((base / p).exists() for p in shared)
+    if rebuilt:
+        # a new checkout keeps committed results but not runs/: rebuild what the unit shared,
+        # which the same seeds make the same on the same machine (checked below)
+        print(f"{base} lacks {shared}: the variant rebuilds them (demos, pi0 and its evaluations)")
+    else:
+        copy_missing(base, run, shared, "")
     with wall_clock(run) as sessions:
         results = run_improve(variant_config(task, seed, variant), run)
-    return write_unit(task, seed, variant, {"wall_s": sum(sessions), "finished": True, "results": results})
+    unit = {"wall_s": sum(sessions), "finished": True, "results": results}
+    if rebuilt and variant not in TRAINING:
+        unit["pi0_equals_table1"] = same_pi0(results, json.loads(table1_unit.read_text())["results"])
+        if not unit["pi0_equals_table1"]:
+            print(f"warning: the rebuilt pi0's evaluations differ from {table1_unit}: pairing with Table I is off")
+    return write_unit(task, seed, variant, unit)
+
+
+def same_pi0(results: dict[str, Any], table1: dict[str, Any]) -> bool:
+    """Whether π0's held-out and in-sample per-state successes equal those of the Table I unit."""
+    mine, theirs = (next(iter(r["seeds"].values()))["rounds"][0]["init"]["eval"] for r in (results, table1))
+    return all(
+        a["per_state_successes"] == b["per_state_successes"]
+        for a, b in ((mine, theirs), (mine["in_sample"], theirs["in_sample"]))
+    )
 
 
 def save_progress(task: str, seed: int, variant: str) -> Path:
