@@ -87,14 +87,15 @@ def variant_config(task: str, seed: int, variant: str) -> ImproveConfig:
     return ImproveConfig(**merge(base, {**VARIANTS[variant][0], **arms}))
 
 
-def shared_paths(seed: int, variant: str) -> list[str]:
+def shared_paths(seed: int, variant: str, config: ImproveConfig) -> list[str]:
     """What a variant takes over from its Table I unit."""
     if variant in TRAINING:
         return ["demos.hdf5"]
     if variant in ROUNDS:
         return ["demos.hdf5", f"seed{seed}/round0", f"seed{seed}/round1"]
     init = f"seed{seed}/round0/init"
-    return ["demos.hdf5", f"{init}/policy.pt", f"{init}/eval.hdf5", f"{init}/eval_in_sample.hdf5"]
+    evals = ["eval.hdf5", "eval_in_sample.hdf5"] if config.in_sample_eval else ["eval.hdf5"]
+    return ["demos.hdf5", f"{init}/policy.pt", *(f"{init}/{e}" for e in evals)]
 
 
 def run_variant(task: str, seed: int, variant: str) -> Path:
@@ -104,7 +105,8 @@ def run_variant(task: str, seed: int, variant: str) -> Path:
     if not table1_unit.exists():
         raise SystemExit(f"{table1_unit} is missing: run benchmarks/table1.py {task} --seed {seed} first")
     base, run = TABLE1_RUNS / f"{task}_seed{seed}", RUNS / f"{task}_seed{seed}_{variant}"
-    shared = shared_paths(seed, variant)
+    config = variant_config(task, seed, variant)
+    shared = shared_paths(seed, variant, config)
     rebuilt = not all((base / p).exists() for p in shared)
     if rebuilt:
         # a new checkout keeps committed results but not runs/: rebuild what the unit shared,
@@ -113,7 +115,7 @@ def run_variant(task: str, seed: int, variant: str) -> Path:
     else:
         copy_missing(base, run, shared, "")
     with wall_clock(run) as sessions:
-        results = run_improve(variant_config(task, seed, variant), run)
+        results = run_improve(config, run)
     unit = {"wall_s": sum(sessions), "finished": True, "results": results}
     if rebuilt and variant not in TRAINING:
         unit["pi0_equals_table1"] = same_pi0(results, json.loads(table1_unit.read_text())["results"])
@@ -123,12 +125,10 @@ def run_variant(task: str, seed: int, variant: str) -> Path:
 
 
 def same_pi0(results: dict[str, Any], table1: dict[str, Any]) -> bool:
-    """Whether π0's held-out and in-sample per-state successes equal those of the Table I unit."""
+    """Whether π0's held-out (and, where measured, in-sample) per-state successes equal the Table I unit's."""
     mine, theirs = (next(iter(r["seeds"].values()))["rounds"][0]["init"]["eval"] for r in (results, table1))
-    return all(
-        a["per_state_successes"] == b["per_state_successes"]
-        for a, b in ((mine, theirs), (mine["in_sample"], theirs["in_sample"]))
-    )
+    pairs = [(mine, theirs)] + ([(mine["in_sample"], theirs["in_sample"])] if "in_sample" in theirs else [])
+    return all(a["per_state_successes"] == b["per_state_successes"] for a, b in pairs)
 
 
 def save_progress(task: str, seed: int, variant: str) -> Path:

@@ -52,8 +52,8 @@ PAPER = {
 }
 # Why a paper task has no row yet (said in the table instead of leaving it out silently)
 NOT_RUN = {
-    "Can": "scripted demonstrator exists; a unit is about 4 h on the 2 cores, not run yet",
-    "Square": "scripted demonstrator exists; a unit is about 4 h on the 2 cores, not run yet",
+    "Can": "scripted demonstrator exists; a unit (held-out evaluation only) is estimated at 2-3 h with the 2 cores to itself, not run yet",
+    "Square": "scripted demonstrator exists; a unit (held-out evaluation only) is estimated at 2-3 h with the 2 cores to itself, not run yet",
     "Transport": "no scripted demonstrator (two arms); robomimic's human demos are not reachable offline",
     "ToolHang": "no scripted demonstrator; robomimic's human demos are not reachable offline",
 }
@@ -79,9 +79,12 @@ TASKS: dict[str, dict[str, Any]] = {
     # the slowest strategy (right, around the wall) succeeds in ~120 steps
     "reach-wall-v3": {"max_episode_steps": 200},
     "Lift": {"max_episode_steps": 200},
-    "Can": {"max_episode_steps": 300},
+    # robosuite steps ~10x slower than Meta-World: a Can or Square unit with in-sample
+    # evaluations (three more 100 x 5 rollouts) outlasts a 3-hour session, whose run folder a
+    # new checkout does not keep; held-out evaluation, the table's measure, stays
+    "Can": {"max_episode_steps": 300, "in_sample_eval": False},
     # the paper's limit: the expert's successes take 210-250 steps, its slowest near 400
-    "Square": {"max_episode_steps": 400},
+    "Square": {"max_episode_steps": 400, "in_sample_eval": False},
 }
 
 
@@ -162,10 +165,12 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
     record.update(seed_control(grids))
     record["by_pi0_difficulty"] = by_pi0_difficulty(grids)
-    in_sample = arm_grids(units, in_sample=True)
-    # On the collection states the split is by the states selection targets: the direct test.
-    record["by_pi0_difficulty_in_sample"] = by_pi0_difficulty(in_sample)
-    record["in_sample"] = {arm: float(g.mean()) for arm, g in zip(ARMS, in_sample)}
+    record["by_pi0_difficulty_in_sample"] = record["in_sample"] = None
+    if all(u["results"]["config"]["in_sample_eval"] for u in units):
+        in_sample = arm_grids(units, in_sample=True)
+        # On the collection states the split is by the states selection targets: the direct test.
+        record["by_pi0_difficulty_in_sample"] = by_pi0_difficulty(in_sample)
+        record["in_sample"] = {arm: float(g.mean()) for arm, g in zip(ARMS, in_sample)}
     arms = [u["results"]["seeds"] for u in units]
     record["selected"] = {
         arm: [s["rounds"][1][arm]["selected"] for seed in arms for s in seed.values()] for arm in ("baseline", "sime")
@@ -316,14 +321,15 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             f"{average['units_for_paper_gap']} units (task x seed); {sum(len(r['seeds']) for r in records)} have run"
         )
     for r in records:
+        in_sample = "/".join(f"{r['in_sample'][a]:.3f}" for a in ARMS) if r["in_sample"] else "not measured"
         lines.append(
             f"{r['task']}: pi0 per seed {' '.join(f'{v:.3f}' for v in r['pi0_per_seed'])}; in-sample pi0/base/SIME "
-            + "/".join(f"{r['in_sample'][a]:.3f}" for a in ARMS)
-            + f"; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
+            f"{in_sample}; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
         lines.append(difficulty_line(r["task"], r["by_pi0_difficulty"]))
-        lines.append(difficulty_line(f"{r['task']} in-sample", r["by_pi0_difficulty_in_sample"]))
+        if r["by_pi0_difficulty_in_sample"]:
+            lines.append(difficulty_line(f"{r['task']} in-sample", r["by_pi0_difficulty_in_sample"]))
         if r["control_abs_diff"]:
             gains = {arm: " ".join(f"{g:+.3f}" for g in r["per_seed_gain"][arm]) for arm in ("baseline", "sime")}
             lines.append(
