@@ -17,6 +17,10 @@ the route of every attempt, and reports per arm:
 - ``selected``: the attempts inter-demo selection keeps (successes from states below θ),
   with their routes and, for SIME, the share on a novel route.
 
+Where the unit has finished it does the same for the held-out evaluations of π0, the
+baseline's π1 and SIME's π1′ (``novel``: against π0's held-out routes from each state), to
+show whether retraining on the kept attempts changed which routes the policy takes.
+
 The baseline arm's round-0 collection is not read: it replays π0's in-sample attempts
 (same policy, states and per-attempt noise seeds, :mod:`sime.rng`), so π0's row is the
 baseline's, and π0's ``selected`` is what the baseline selects.
@@ -42,13 +46,15 @@ import numpy as np
 
 from sime.envs.experts import MetaWorldWallExpert
 from sime.episodes import Episode
-from sime.selection import inter_demo
+from sime.selection import inter_demo, keep_mask
 from sime.storage import read_hdf5
 
 OUT = Path(__file__).parent / "results" / "modes"
 ROUTES = ("over", "left", "right", "none")
-# round 0 of a unit: where π0's and the SIME arm's attempts on the collection states are stored
-SOURCES = {"pi0": "round0/init/eval_in_sample.hdf5", "sime": "round0/sime/collect.hdf5"}
+# where each policy's attempts are stored in a unit's seed folder: on the collection states
+# (π0's noise-free in-sample evaluation, the SIME arm's collection) and on held-out states
+COLLECTION = {"pi0": "round0/init/eval_in_sample.hdf5", "sime": "round0/sime/collect.hdf5"}
+HELD_OUT = {"pi0": "round0/init/eval.hdf5", "baseline": "round1/baseline/eval.hdf5", "sime": "round1/sime/eval.hdf5"}
 
 
 def routes_of(episodes: Sequence[Episode]) -> list[str]:
@@ -56,30 +62,37 @@ def routes_of(episodes: Sequence[Episode]) -> list[str]:
     return [MetaWorldWallExpert.route_taken(ep.observations["obs"][:, :3]) for ep in episodes]
 
 
-def arm_summary(episodes: Sequence[Episode], pi0_routes: dict[int, set[str]] | None, threshold: float) -> dict[str, Any]:
-    """The route statistics of one arm's attempts (see the module docstring)."""
-    routes = routes_of(episodes)
+def routes_by_state(episodes: Sequence[Episode]) -> dict[int, set[str]]:
     by_state: dict[int, set[str]] = defaultdict(set)
-    for ep, route in zip(episodes, routes):
+    for ep, route in zip(episodes, routes_of(episodes)):
         by_state[ep.initial_state_id].add(route)
+    return by_state
+
+
+def arm_summary(
+    episodes: Sequence[Episode], reference: dict[int, set[str]] | None = None, threshold: float | None = None
+) -> dict[str, Any]:
+    """Route statistics of one policy's attempts (module docstring); ``novel`` against the
+    ``reference`` routes per state, ``selected`` by inter-demo selection at ``threshold``."""
+    routes = routes_of(episodes)
     summary: dict[str, Any] = {
         "attempts": len(episodes),
-        "states": len(by_state),
         "routes": shares(routes),
         "success_by_route": {
             r: float(np.mean([ep.success for ep, q in zip(episodes, routes) if q == r])) for r in ROUTES if r in routes
         },
-        "multi_route_states": float(np.mean([len(r) > 1 for r in by_state.values()])),
+        "multi_route_states": float(np.mean([len(r) > 1 for r in routes_by_state(episodes).values()])),
     }
-    kept = {id(ep) for ep in inter_demo(threshold)(episodes)}
-    summary["selected"] = {"attempts": len(kept), "routes": shares([q for ep, q in zip(episodes, routes) if id(ep) in kept])}
-    if pi0_routes is not None:
-        novel = [route not in pi0_routes[ep.initial_state_id] for ep, route in zip(episodes, routes)]
+    novel = [route not in reference[ep.initial_state_id] for ep, route in zip(episodes, routes)] if reference else None
+    if novel is not None:
         summary["novel"] = float(np.mean(novel))
         wins = [ep.success for ep, n in zip(episodes, novel) if n]
         summary["novel_success"] = float(np.mean(wins)) if wins else None
-        chosen = [n for ep, n in zip(episodes, novel) if id(ep) in kept]
-        summary["selected"]["novel"] = float(np.mean(chosen)) if chosen else None
+    if threshold is not None:
+        kept = np.flatnonzero(keep_mask(episodes, inter_demo(threshold)))
+        summary["selected"] = {"attempts": len(kept), "routes": shares([routes[i] for i in kept])}
+        if novel is not None:
+            summary["selected"]["novel"] = float(np.mean([novel[i] for i in kept])) if kept else None
     return summary
 
 
@@ -89,22 +102,26 @@ def shares(routes: Sequence[str]) -> dict[str, float]:
 
 
 def unit_modes(run: Path) -> dict[str, Any]:
-    """Route statistics of a finished (or round-0-finished) wall-task unit's run folder."""
+    """Route statistics of a wall-task unit's run folder whose round 0 has finished."""
     cfg = json.loads((run / "config.json").read_text())
     if cfg["task"] not in MetaWorldWallExpert.STRATEGIES:
         raise SystemExit(f"{run}: routes are read on {sorted(MetaWorldWallExpert.STRATEGIES)}, not {cfg['task']!r}")
     (seed,) = cfg["seeds"]
     folder = run / f"seed{seed}"
-    missing = [str(folder / p) for p in SOURCES.values() if not (folder / p).exists()]
+    missing = [str(folder / p) for p in COLLECTION.values() if not (folder / p).exists()]
     if missing:
         raise SystemExit(f"{run}: round 0 has not finished, missing {missing}")
-    episodes = {arm: read_hdf5(folder / path) for arm, path in SOURCES.items()}
-    pi0_routes: dict[int, set[str]] = defaultdict(set)
-    for ep, route in zip(episodes["pi0"], routes_of(episodes["pi0"])):
-        pi0_routes[ep.initial_state_id].add(route)
-    result = {"task": cfg["task"], "seed": seed, "threshold": cfg["threshold"], "sources": SOURCES}
-    result["pi0"] = arm_summary(episodes["pi0"], None, cfg["threshold"])
-    result["sime"] = arm_summary(episodes["sime"], pi0_routes, cfg["threshold"])
+    theta = cfg["threshold"]
+    pi0, sime = (read_hdf5(folder / COLLECTION[arm]) for arm in ("pi0", "sime"))
+    result: dict[str, Any] = {"task": cfg["task"], "seed": seed, "threshold": theta, "sources": [COLLECTION, HELD_OUT]}
+    result["collection"] = {
+        "pi0": arm_summary(pi0, threshold=theta),
+        "sime": arm_summary(sime, routes_by_state(pi0), theta),
+    }
+    if all((folder / p).exists() for p in HELD_OUT.values()):
+        held_out = {arm: read_hdf5(folder / path) for arm, path in HELD_OUT.items()}
+        reference = routes_by_state(held_out["pi0"])
+        result["held_out"] = {arm: arm_summary(eps, None if arm == "pi0" else reference) for arm, eps in held_out.items()}
     return result
 
 
@@ -122,24 +139,28 @@ def report() -> None:
     if not units:
         raise SystemExit(f"no unit in {OUT}: run this script on a Table I run folder first")
     lines = [
-        "Routes round the wall, round 0 of Table I units: pi0 = its 5 noise-free in-sample attempts per collection",
-        "state (the baseline's collection replays them); SIME = its collection on the same 100 states (early-stopped).",
+        "Routes round the wall in Table I units. Collection states: pi0 = its 5 noise-free in-sample attempts per",
+        "state (the baseline's round-0 collection replays them), SIME = its collection on the same 100 states",
+        "(early-stopped); held-out states: pi0, baseline pi1 and SIME pi1' evaluated 100 x 5.",
         "novel = attempts on a route pi0 never took from that state; selected = successes from states below theta",
-        f"{'unit':24} {'arm':9} {'attempts':>8}  {'over/left/right/none':23} {'multi-route':>11} "
+        f"{'unit':24} {'states':10} {'policy':9} {'attempts':>8}  {'over/left/right/none':23} {'multi-route':>11} "
         f"{'novel':>6} {'novel SR':>8}  {'selected':>8} {'sel. novel':>10}",
     ]
     for u in units:
-        for arm in ("pi0", "sime"):
-            s = u[arm]
-            routes = "/".join(f"{s['routes'].get(r, 0):.2f}" for r in ROUTES)
-            novel = f"{s['novel']:6.3f} {fmt(s['novel_success']):>8}" if "novel" in s else f"{'-':>6} {'-':>8}"
-            sel = s["selected"]
-            chosen = f"{sel['attempts']:8d} {fmt(sel.get('novel')):>10}"
-            unit = f"{u['task']} seed{u['seed']}"
-            lines.append(f"{unit:24} {arm:9} {s['attempts']:8d}  {routes:23} {s['multi_route_states']:11.3f} {novel}  {chosen}")
+        for part in ("collection", "held_out"):
+            for arm, s in u.get(part, {}).items():
+                lines.append(row(f"{u['task']} seed{u['seed']}", part, arm, s))
     (OUT / "table.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot(units)
+
+
+def row(unit: str, part: str, arm: str, s: dict[str, Any]) -> str:
+    routes = "/".join(f"{s['routes'].get(r, 0):.2f}" for r in ROUTES)
+    novel = f"{s['novel']:6.3f} {fmt(s['novel_success']):>8}" if "novel" in s else f"{'-':>6} {'-':>8}"
+    sel = s.get("selected")
+    chosen = f"{sel['attempts']:8d} {fmt(sel.get('novel')):>10}" if sel else f"{'-':>8} {'-':>10}"
+    return f"{unit:24} {part:10} {arm:9} {s['attempts']:8d}  {routes:23} {s['multi_route_states']:11.3f} {novel}  {chosen}"
 
 
 def fmt(value: float | None) -> str:
@@ -152,19 +173,23 @@ def plot(units: list[dict[str, Any]]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(1.6 + 0.8 * len(units), 3.2))
-    bottoms = np.zeros(2 * len(units))
+    bars = [(u, part, arm) for u in units for part in ("collection", "held_out") for arm in u.get(part, {})]
+    fig, ax = plt.subplots(figsize=(1.6 + 0.45 * len(bars), 3.4))
+    bottoms = np.zeros(len(bars))
     for i, route in enumerate(ROUTES):
-        heights = [u[arm]["routes"].get(route, 0.0) for u in units for arm in ("pi0", "sime")]
-        ax.bar(range(len(heights)), heights, bottom=bottoms, label=route, color=f"C{i}")
+        heights = np.array([u[part][arm]["routes"].get(route, 0.0) for u, part, arm in bars])
+        ax.bar(range(len(bars)), heights, bottom=bottoms, label=route, color=f"C{i}")
         bottoms += heights
-    labels = [f"{arm}\n{u['task'].removesuffix('-v3')} s{u['seed']}" for u in units for arm in ("pi0", "SIME")]
-    ax.set_xticks(range(len(labels)), labels, fontsize=6)
+    ax.set_xticks(range(len(bars)), [f"{arm}\n{'coll.' if p == 'collection' else 'held-out'}" for _, p, arm in bars], fontsize=5)
+    for u in units:  # the unit's name under its group of bars
+        where = [i for i, (v, _, _) in enumerate(bars) if v is u]
+        name = f"{u['task'].removesuffix('-v3')} seed {u['seed']}"
+        ax.text(np.mean(where), -0.16, name, ha="center", va="top", fontsize=6, transform=ax.get_xaxis_transform())
     ax.set_ylabel("share of attempts")
-    ax.set_title("route round the wall, round 0", fontsize=9)
+    ax.set_title("route round the wall", fontsize=9)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1, 1))
     fig.tight_layout()
-    fig.savefig(OUT / "modes.png", dpi=120)
+    fig.savefig(OUT / "modes.png", dpi=130)
     plt.close(fig)
 
 
