@@ -21,9 +21,11 @@ Where the unit has finished it does the same for the held-out evaluations of π0
 baseline's π1 and SIME's π1′ (``novel``: against π0's held-out routes from each state), to
 show whether retraining on the kept attempts changed which routes the policy takes.
 
-The baseline arm's round-0 collection is not read: it replays π0's in-sample attempts
-(same policy, states and per-attempt noise seeds, :mod:`sime.rng`), so π0's row is the
-baseline's, and π0's ``selected`` is what the baseline selects.
+The baseline arm's round-0 collection is not read: it is π0's in-sample attempts (same
+policy, states and per-attempt noise seeds, :mod:`sime.rng`; the loop reuses them, and
+units run before it did played them again with per-state successes equal up to early
+stopping in all 12), so π0's row is the baseline's and π0's ``selected`` is what the
+baseline selects.
 
     python benchmarks/modes.py runs/table1/pick-place-wall-v3_seed4 [RUN ...]
         # one JSON per unit in results/modes/, then results/modes/table.txt and modes.png over all

@@ -26,9 +26,9 @@ from sime.diffusion.train import camera_metadata, trained_steps
 from sime.episodes import Episode
 from sime.metrics import success_summary
 from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
-from sime.rollout import Backend, Exploration, collect, make_vector_env, state_seeds, worker_start_method
+from sime.rollout import Backend, Exploration, collect, early_stopped, make_vector_env, state_seeds, worker_start_method
 from sime.selection import cannot_be_selected
-from sime.storage import EpisodeStore, read_hdf5
+from sime.storage import EpisodeStore, read_env_args, read_hdf5, write_hdf5
 
 EVAL_SEED = 1_000_003  # evaluation states; collection rounds use collection_seed(r)
 
@@ -200,15 +200,10 @@ class ImproveRun:
             for arm in cfg.arms:
                 exploration = cfg.baseline if arm == "baseline" else cfg.exploration
                 meta = {"round": r, "arm": arm, "training_seed": seed}
-                collected = self.rollouts(
-                    current[arm],
-                    Path(f"seed{seed}/round{r}/{arm}/collect.hdf5"),
-                    cfg.collect_states,
-                    cfg.collect_attempts,
-                    exploration,
-                    collection_seed(r),
-                    meta,
-                    cannot_be_selected(cfg.threshold, cfg.collect_attempts) if cfg.early_stop else None,
+                name = Path(f"seed{seed}/round{r}/{arm}/collect.hdf5")
+                stop = cannot_be_selected(cfg.threshold, cfg.collect_attempts) if cfg.early_stop else None
+                collected = self._replayed(seed, r, name, exploration, meta, stop) or self.rollouts(
+                    current[arm], name, cfg.collect_states, cfg.collect_attempts, exploration, collection_seed(r), meta, stop
                 )
                 kept = cfg.selector(collected, demos)(collected)
                 selected[arm] += kept
@@ -220,6 +215,28 @@ class ImproveRun:
                     "eval": self._evaluate(current[arm], seed, r + 1, arm),
                 }
             yield entry
+
+    def _replayed(
+        self, seed: int, round_: int, name: Path, exploration: Exploration, meta: dict, stop: Callable | None
+    ) -> list[Episode] | None:
+        """A noise-free round-0 collection would replay π0's in-sample evaluation: the same
+        policy, states, attempts and per-attempt noise seeds (:mod:`sime.rng`). Take those
+        episodes, cut as early stopping would cut them, instead of playing them again; None
+        where the two differ, or where the collection was played or begun (a run resumed from older code)."""
+        cfg = self.config
+        source = self.out / f"seed{seed}/round0/init/eval_in_sample.hdf5"
+        same = round_ == 0 and cfg.in_sample_eval and exploration.kind == "none" and cfg.collect_attempts == cfg.eval_attempts
+        target = self.out / name
+        if not same or target.exists() or target.with_name(target.name + ".parts").exists() or not source.exists():
+            return None
+        episodes = sorted(read_hdf5(source), key=lambda ep: ep.key)  # the order collect() returns
+        if stop is not None:
+            episodes = early_stopped(episodes, cfg.collect_attempts, stop)
+        for ep in episodes:
+            provenance = {k: v for k, v in ep.metadata.items() if k not in ("evaluation", "in_sample")}
+            ep.metadata = dict(provenance, **meta, replayed_from=str(source.relative_to(self.out)))
+        write_hdf5(target, episodes, read_env_args(source))
+        return episodes
 
     def _evaluate(self, policy_path: Path, seed: int, round_: int, arm: str) -> Evaluation:
         """Held-out success; with ``in_sample_eval`` also success on round 0's collection states."""

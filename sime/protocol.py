@@ -45,8 +45,9 @@ DIFFERENCES: dict[str, str] = {
     "denoiser": "the U-Net is 32-64-128 (1.4 M parameters) instead of 256-512-1024 (66 M), so that it "
     "trains on a CPU; `policy.down_dims` restores the paper's size",
     "evaluation": "on held-out initial states (`eval`), and also in-sample on round 0's collection "
-    "states (`in_sample`, the released code's number); the baseline arm collects its own "
-    "rollouts from the same collection states as the SIME arm instead of reusing π0's evaluation",
+    "states (`in_sample`, the released code's number); as there, the baseline arm's round-0 data "
+    "is π0's in-sample evaluation (the attempts it would replay, cut by early stopping); without "
+    "`in_sample_eval` it collects its own rollouts from the same collection states as the SIME arm",
 }
 
 

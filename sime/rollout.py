@@ -16,7 +16,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -359,6 +359,16 @@ def _state_done(state: int, attempts: int, done: set, previous: list[Episode], s
         return False
     outcomes = {ep.attempt: ep.success for ep in previous if ep.initial_state_id == state}
     return _stop_point(outcomes, attempts, stop_state) is not None
+
+
+def early_stopped(episodes: Sequence[Episode], attempts: int, stop_state: Callable[[int, int], bool]) -> list[Episode]:
+    """The episodes a collection with ``stop_state`` would have kept of a full one: per state,
+    its attempts in order up to the point where ``stop_state`` ended it."""
+    outcomes: dict[int, dict[int, bool]] = {}
+    for ep in episodes:
+        outcomes.setdefault(ep.initial_state_id, {})[ep.attempt] = ep.success
+    keep = {state: _stop_point(o, attempts, stop_state) or attempts for state, o in outcomes.items()}
+    return [ep for ep in episodes if ep.attempt < keep[ep.initial_state_id]]
 
 
 def _stop_point(outcomes: dict[int, bool], attempts: int, stop_state) -> int | None:

@@ -214,6 +214,51 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
 
 
+def test_round_0_baseline_collection_reuses_pi0_in_sample_attempts(tmp_path):
+    from sime.diffusion.train import load_policy
+    from sime.selection import cannot_be_selected
+
+    cfg = ImproveConfig(
+        **TINY_LOOP,
+        eval_attempts=2,
+        in_sample_eval=True,
+        early_stop=True,
+        arms=("baseline",),
+        train={"iterations": 20, "batch_size": 16},
+        max_episode_steps=20,
+        policy={"denoiser": "mlp", "horizon": 8, "n_action_steps": 4},
+    )
+    run_improve(cfg, tmp_path, progress=False)
+    reused = read_hdf5(tmp_path / "seed0/round0/baseline/collect.hdf5")
+    assert {(e.metadata["arm"], e.metadata["replayed_from"]) for e in reused} == {
+        ("baseline", "seed0/round0/init/eval_in_sample.hdf5")
+    }
+    assert not any(e.metadata.get("evaluation") for e in reused)
+    # what playing the collection gives: the same attempts, step for step
+    env_fn = ImproveRun(cfg, tmp_path, progress=False).env_fn
+    stop = cannot_be_selected(cfg.threshold, cfg.collect_attempts)
+    pi0 = load_policy(tmp_path / "seed0/round0/init/policy.pt")
+    played = collect(pi0, env_fn, 2, 2, Exploration(), 1000, num_envs=2, progress=False, stop_state=stop)
+    assert [e.key for e in reused] == [e.key for e in played]
+    assert [e.success for e in reused] == [e.success for e in played]
+    for a, b in zip(reused, played):
+        np.testing.assert_allclose(a.actions, b.actions, atol=1e-5)
+
+
+def test_early_stopped_cuts_each_state_where_a_collection_would():
+    from sime.episodes import Episode
+    from sime.rollout import early_stopped
+
+    outcomes = {0: [1, 1, 0, 1], 1: [0, 0, 0, 0], 2: [1, 0, 1, 1]}  # state -> success per attempt
+    episodes = [
+        Episode({"obs": np.zeros((1, 1))}, np.zeros((1, 1)), success=bool(w), initial_state_id=s, attempt=a)
+        for s, wins in outcomes.items()
+        for a, w in enumerate(wins)
+    ]
+    kept = early_stopped(episodes, 4, lambda wins, played: wins == 2)
+    assert [e.key for e in kept] == [(0, 0), (0, 1), *[(1, a) for a in range(4)], (2, 0), (2, 1), (2, 2)]
+
+
 def test_improve_runs_on_camera_images_end_to_end(tmp_path):
     from sime.diffusion.train import load_policy
     from sime.protocol import paper_config
