@@ -75,3 +75,29 @@ def test_early_stopping_never_drops_a_state_that_inter_demo_would_keep(threshold
         assert inter_demo(threshold)(eps) == []
     if inter_demo(threshold)(eps):
         assert not stopped
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    threshold=st.floats(0, 1),
+    outcomes=st.lists(st.lists(st.booleans(), min_size=5, max_size=5), min_size=1, max_size=6),
+    shuffle=st.randoms(use_true_random=False),
+)
+def test_early_stopped_episodes_select_what_the_full_collection_selects(threshold, outcomes, shuffle):
+    # the loop cuts pi0's full in-sample attempts this way to stand for an early-stopped collection
+    from sime.rollout import early_stopped
+    from sime.selection import cannot_be_selected
+
+    eps = [
+        Episode({"o": np.zeros((1, 1))}, np.zeros((1, 1)), success=w, initial_state_id=s, attempt=a)
+        for s, wins in enumerate(outcomes)
+        for a, w in enumerate(wins)
+    ]
+    shuffle.shuffle(eps)
+    stop = cannot_be_selected(threshold, 5)
+    kept = early_stopped(eps, 5, stop)
+    for s, wins in enumerate(outcomes):  # each state keeps a prefix of its attempts, ending where stop first holds
+        mine = sorted(e.attempt for e in kept if e.initial_state_id == s)
+        ends = [n for n in range(1, 6) if stop(sum(wins[:n]), n)]
+        assert mine == list(range(ends[0] if ends else 5))
+    assert {id(e) for e in inter_demo(threshold)(kept)} == {id(e) for e in inter_demo(threshold)(eps)}
