@@ -91,7 +91,7 @@ def arm_summary(
         wins = [ep.success for ep, n in zip(episodes, novel) if n]
         summary["novel_success"] = float(np.mean(wins)) if wins else None
     if threshold is not None:
-        kept = np.flatnonzero(keep_mask(episodes, inter_demo(threshold)))
+        kept = np.flatnonzero(keep_mask(episodes, inter_demo(threshold))).tolist()
         summary["selected"] = {"attempts": len(kept), "routes": shares([routes[i] for i in kept])}
         if novel is not None:
             summary["selected"]["novel"] = float(np.mean([novel[i] for i in kept])) if kept else None
