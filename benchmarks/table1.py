@@ -109,6 +109,7 @@ def wall_clock(run: Path) -> Iterator[list[float]]:
         started = float(mark.read_text())
         last = max((f.stat().st_mtime for f in run.rglob("*") if f.is_file() and f not in (log, mark)), default=started)
         sessions.append(round(max(last - started, 0.0), 1))
+        log.write_text(json.dumps(sessions))  # now: this session may be killed too
     start = time.time()
     mark.write_text(repr(start))
     try:
