@@ -142,7 +142,7 @@ def report() -> None:
         raise SystemExit(f"no unit in {OUT}: run this script on a Table I run folder first")
     lines = [
         "Routes round the wall in Table I units. Collection states: pi0 = its 5 noise-free in-sample attempts per",
-        "state (the baseline's round-0 collection replays them), SIME = its collection on the same 100 states",
+        "state (the baseline arm's round-0 data), SIME = its collection on the same 100 states",
         "(early-stopped); held-out states: pi0, baseline pi1 and SIME pi1' evaluated 100 x 5.",
         "novel = attempts on a route pi0 never took from that state; selected = successes from states below theta",
         f"{'unit':24} {'states':10} {'policy':9} {'attempts':>8}  {'over/left/right/none':23} {'multi-route':>11} "
