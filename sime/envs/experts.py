@@ -299,7 +299,8 @@ class MetaWorldWallExpert:
 
     ``reach-wall-v3`` moves the hand there; ``pick-place-wall-v3`` grasps the puck first and
     carries it; ``push-wall-v3`` grasps it and drags it along the table (the arm, stretched
-    past the wall, lifts it 3–5 cm), so only around the wall's ends. Each strategy alone solves ≥ 98 % of states (``benchmarks/strategies.py``).
+    past the wall, lifts it 3–5 cm), so only around the wall's ends. Each strategy alone
+    solves ≥ 98 % of states (``benchmarks/strategies.py``).
     With ``by_state`` the strategy follows the state as a person's would: left when the goal
     (reach) or the puck lies left (x < −THIRD), right when it lies right (x > THIRD), over in
     between (push-wall: left below x = 0, right above), drawn at random within ``BAND`` of
