@@ -64,26 +64,30 @@ def routes_of(episodes: Sequence[Episode]) -> list[str]:
     return [MetaWorldWallExpert.route_taken(ep.observations["obs"][:, :3]) for ep in episodes]
 
 
-def routes_by_state(episodes: Sequence[Episode]) -> dict[int, set[str]]:
+def routes_by_state(episodes: Sequence[Episode], routes: Sequence[str]) -> dict[int, set[str]]:
+    """The routes taken from each initial state, given each episode's route."""
     by_state: dict[int, set[str]] = defaultdict(set)
-    for ep, route in zip(episodes, routes_of(episodes)):
+    for ep, route in zip(episodes, routes):
         by_state[ep.initial_state_id].add(route)
     return by_state
 
 
 def arm_summary(
-    episodes: Sequence[Episode], reference: dict[int, set[str]] | None = None, threshold: float | None = None
+    episodes: Sequence[Episode],
+    routes: Sequence[str],
+    reference: dict[int, set[str]] | None = None,
+    threshold: float | None = None,
 ) -> dict[str, Any]:
-    """Route statistics of one policy's attempts (module docstring); ``novel`` against the
-    ``reference`` routes per state, ``selected`` by inter-demo selection at ``threshold``."""
-    routes = routes_of(episodes)
+    """Route statistics of one policy's attempts and their ``routes`` (module docstring);
+    ``novel`` against the ``reference`` routes per state, ``selected`` by inter-demo
+    selection at ``threshold``."""
     summary: dict[str, Any] = {
         "attempts": len(episodes),
         "routes": shares(routes),
         "success_by_route": {
             r: float(np.mean([ep.success for ep, q in zip(episodes, routes) if q == r])) for r in ROUTES if r in routes
         },
-        "multi_route_states": float(np.mean([len(r) > 1 for r in routes_by_state(episodes).values()])),
+        "multi_route_states": float(np.mean([len(r) > 1 for r in routes_by_state(episodes, routes).values()])),
     }
     novel = [route not in reference[ep.initial_state_id] for ep, route in zip(episodes, routes)] if reference else None
     if novel is not None:
@@ -114,17 +118,19 @@ def unit_modes(run: Path) -> dict[str, Any]:
     if missing:
         raise SystemExit(f"{run}: round 0 has not finished, missing {missing}")
     theta = cfg["threshold"]
-    pi0, sime = (read_hdf5(folder / COLLECTION[arm]) for arm in ("pi0", "sime"))
     result: dict[str, Any] = {"task": cfg["task"], "seed": seed, "threshold": theta, "sources": [COLLECTION, HELD_OUT]}
-    result["collection"] = {
-        "pi0": arm_summary(pi0, threshold=theta),
-        "sime": arm_summary(sime, routes_by_state(pi0), theta),
-    }
+    result["collection"] = compare_to_pi0(folder, COLLECTION, theta)
     if all((folder / p).exists() for p in HELD_OUT.values()):
-        held_out = {arm: read_hdf5(folder / path) for arm, path in HELD_OUT.items()}
-        reference = routes_by_state(held_out["pi0"])
-        result["held_out"] = {arm: arm_summary(eps, None if arm == "pi0" else reference) for arm, eps in held_out.items()}
+        result["held_out"] = compare_to_pi0(folder, HELD_OUT, None)
     return result
+
+
+def compare_to_pi0(folder: Path, sources: dict[str, str], threshold: float | None) -> dict[str, Any]:
+    """:func:`arm_summary` of each policy's stored attempts, the others' ``novel`` against π0's routes."""
+    episodes = {arm: read_hdf5(folder / path) for arm, path in sources.items()}
+    routes = {arm: routes_of(eps) for arm, eps in episodes.items()}
+    reference = routes_by_state(episodes["pi0"], routes["pi0"])
+    return {arm: arm_summary(eps, routes[arm], None if arm == "pi0" else reference, threshold) for arm, eps in episodes.items()}
 
 
 def write_unit(run: Path) -> Path:
