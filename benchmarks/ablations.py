@@ -113,7 +113,7 @@ def run_variant(task: str, seed: int, variant: str) -> Path:
         # which the same seeds make the same on the same machine (checked below)
         print(f"{base} lacks {shared}: the variant rebuilds them (demos, pi0 and its evaluations)")
     else:
-        copy_missing(base, run, shared, "")
+        copy_missing(base, run, shared, f"run benchmarks/table1.py {task} --seed {seed} first")
     with wall_clock(run) as sessions:
         results = run_improve(config, run)
     unit = {"wall_s": sum(sessions), "finished": True, "results": results}
