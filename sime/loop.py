@@ -28,7 +28,7 @@ from sime.metrics import success_summary
 from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
 from sime.rollout import Backend, Exploration, collect, early_stopped, make_vector_env, state_seeds, worker_start_method
 from sime.selection import cannot_be_selected
-from sime.storage import EpisodeStore, read_env_args, read_hdf5, write_hdf5
+from sime.storage import EpisodeStore, parts_folder, read_env_args, read_hdf5, write_hdf5
 
 EVAL_SEED = 1_000_003  # evaluation states; collection rounds use collection_seed(r)
 
@@ -227,7 +227,7 @@ class ImproveRun:
         source = self.out / f"seed{seed}/round0/init/eval_in_sample.hdf5"
         same = round_ == 0 and cfg.in_sample_eval and exploration.kind == "none" and cfg.collect_attempts == cfg.eval_attempts
         target = self.out / name
-        if not same or target.exists() or target.with_name(target.name + ".parts").exists() or not source.exists():
+        if not same or target.exists() or parts_folder(target).exists() or not source.exists():
             return None
         episodes = sorted(read_hdf5(source), key=lambda ep: ep.key)  # the order collect() returns
         if stop is not None:

@@ -85,6 +85,12 @@ def read_env_args(path: str | os.PathLike) -> dict[str, Any]:
     return json.loads(raw)
 
 
+def parts_folder(path: str | os.PathLike) -> Path:
+    """Where an :class:`EpisodeStore` at ``path`` keeps the episodes it has not consolidated."""
+    path = Path(path)
+    return path.with_name(path.name + ".parts")
+
+
 def count_episodes(path: str | os.PathLike) -> int:
     """Episodes an :class:`EpisodeStore` at ``path`` holds (consolidated and parts), without opening it."""
     path = Path(path)
@@ -92,7 +98,7 @@ def count_episodes(path: str | os.PathLike) -> int:
     if path.exists():
         with h5py.File(path, "r") as f:
             count = len(_demo_names(f, None, path))
-    parts = path.with_name(path.name + ".parts")
+    parts = parts_folder(path)
     return count + (len(list(parts.glob("*.hdf5"))) if parts.exists() else 0)
 
 
@@ -205,7 +211,7 @@ class EpisodeStore:
 
     def __init__(self, path: str | os.PathLike, env_args: Mapping[str, Any] | None = None):
         self.path = Path(path)
-        self.parts = self.path.with_name(self.path.name + ".parts")
+        self.parts = parts_folder(self.path)
         self.env_args = dict(env_args or {})
         self._consolidated = read_hdf5(self.path) if self.path.exists() else []
         if self.path.exists() and not self.env_args:
