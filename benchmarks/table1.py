@@ -52,7 +52,6 @@ PAPER = {
 }
 # Why a paper task has no row yet (said in the table instead of leaving it out silently)
 NOT_RUN = {
-    "Can": "scripted demonstrator exists; a unit (held-out evaluation only) is estimated at 2-3 h with the 2 cores to itself, not run yet",
     "Square": "scripted demonstrator exists; a Can unit (held-out evaluation only) took 146 min with the 2 cores to itself, and Square's episodes are longer",
     "Transport": "no scripted demonstrator (two arms); robomimic's human demos are not reachable offline",
     "ToolHang": "no scripted demonstrator; robomimic's human demos are not reachable offline",
