@@ -15,6 +15,7 @@ interval of a difference between arms is paired. With one seed the interval cove
 evaluation states only, not training noise: compare π0 across seeds for that.
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0   # one unit
+    OMP_NUM_THREADS=1 python benchmarks/table1.py Can --seed 1 --parallel-arms  # its arms on 2 cores
     python benchmarks/table1.py --report
 """
 
@@ -119,12 +120,13 @@ def wall_clock(run: Path) -> Iterator[list[float]]:
         mark.unlink()
 
 
-def run_unit(task: str, seed: int) -> Path:
-    """Run (or resume) one unit; on success write its results and total wall time."""
+def run_unit(task: str, seed: int, parallel_arms: bool = False) -> Path:
+    """Run (or resume) one unit; on success write its results and total wall time.
+    ``parallel_arms`` plays the baseline and SIME arms in a process each (same results)."""
     run = RUNS / f"{task}_seed{seed}"
     run.mkdir(parents=True, exist_ok=True)
     with wall_clock(run) as sessions:
-        results = run_improve(unit_config(task, seed), run)
+        results = run_improve(unit_config(task, seed), run, parallel_arms=parallel_arms)
     out = OUT / "units" / f"{task}_seed{seed}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
@@ -388,10 +390,11 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("task", nargs="?", help=f"one of {sorted(TASKS)}")
     parser.add_argument("--seed", type=int, default=0, help="training seed of the unit")
+    parser.add_argument("--parallel-arms", action="store_true", help="after pi0, one process per arm (2 cores)")
     parser.add_argument("--report", action="store_true", help="only gather the finished units")
     args = parser.parse_args()
     if args.task:
-        print(f"wrote {run_unit(args.task, args.seed)}", flush=True)
+        print(f"wrote {run_unit(args.task, args.seed, args.parallel_arms)}", flush=True)
     if args.task or args.report:
         print(report())
     else:

@@ -275,7 +275,7 @@ def cmd_improve(args: argparse.Namespace) -> None:
     from sime.report import result_table, write_report
 
     config = improve_config(args)
-    results = run_improve(config, args.out, **_backend(args))
+    results = run_improve(config, args.out, parallel_arms=args.parallel_arms, **_backend(args))
     write_report(args.out)
     print(result_table(results))
     print(f"\nresults, checkpoints, episodes and plots in {args.out}")
@@ -374,7 +374,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "improve",
         help="run the whole SIME loop into a folder (resumes)",
-        usage="sime improve [--protocol {default,paper}] [--config FILE] [--set JSON] [--out DIR] [--ray [ADDRESS]] [--SETTING VALUE ...]",
+        usage="sime improve [--protocol {default,paper}] [--config FILE] [--set JSON] [--out DIR] [--ray [ADDRESS]] [--parallel-arms] [--SETTING VALUE ...]",
     )
     p.add_argument(
         "--protocol",
@@ -386,6 +386,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, help="JSON file of settings")
     p.add_argument("--set", default="{}", help='more settings as JSON, e.g. \'{"rounds": 2, "train": {"iterations": 500}}\'')
     p.add_argument("--out", type=Path, default=Path("runs/improve"), help="run folder (default: %(default)s)")
+    p.add_argument(
+        "--parallel-arms",
+        action="store_true",
+        help="after pi0, play each arm in its own process (same results; about half the wall time on 2 cores)",
+    )
     _add_ray(p)
     _add_settings(p)
     p.set_defaults(func=cmd_improve)

@@ -7,12 +7,18 @@ for the same number of iterations, and evaluate both on fixed held-out initial s
 Every artifact (demos, checkpoints, episode stores, evaluations) lives under one folder;
 running again skips what is complete and resumes what is not. ``arms=("sime",)`` runs the
 SIME arm alone, for selection and ablation variants compared against one full run.
+
+After π0 the arms share nothing, so ``parallel_arms=True`` plays each arm's rounds in its own
+process (one core each) and then gathers them from disk as a resumed run would: the same files
+and results as one process, in about half the wall time on two cores.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import multiprocessing
+import pickle
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -49,13 +55,18 @@ class ImproveRun:
         progress: bool = True,
         backend: Backend = "local",
         address: str | None = None,
+        parallel_arms: bool = False,
     ):
+        if parallel_arms and env_fn is not None:
+            _check_picklable(env_fn)
+        self._given_env_fn = env_fn  # an arm process needs it pickled, or None to build its own
         if env_fn is None:  # the task suites know their names: check before anything is written
             from sime.envs import canonical_task
 
             config = dataclasses.replace(config, task=canonical_task(config.task))
         self.config, self.out, self.progress = config, Path(out), progress
         self.backend, self.address = backend, address  # where rollouts run; results do not depend on it
+        self.parallel_arms = parallel_arms  # how the arms are scheduled; results do not depend on it
         self._check_disjoint_states()
         self._check_folder()
         self.env_fn = env_fn or self._default_env_fn()
@@ -70,6 +81,7 @@ class ImproveRun:
                 raise ValueError(
                     f"{self.out} holds a run with another config ({'; '.join(changed)}); use a new folder or the same config"
                 )
+            return  # unchanged: an arm process must not rewrite the file its siblings are reading
         self.out.mkdir(parents=True, exist_ok=True)
         saved.write_text(json.dumps(self.config.to_dict(), indent=2))
 
@@ -193,28 +205,56 @@ class ImproveRun:
         cfg = self.config
         pi0 = self.policy(seed, 0, "init", demos, None)
         yield {"init": {"eval": self._evaluate(pi0, seed, 0, "init")}}
-        current = {arm: pi0 for arm in cfg.arms}
-        selected: dict[str, list[Episode]] = {arm: [] for arm in cfg.arms}
+        if self.parallel_arms and len(cfg.arms) > 1:
+            self._play_arms_apart(seed)  # what follows then finds every file complete
+        chains = {arm: self._arm_rounds(seed, arm, demos, pi0) for arm in cfg.arms}
+        for _ in range(cfg.rounds):
+            yield {arm: next(chain) for arm, chain in chains.items()}
+
+    def _arm_rounds(self, seed: int, arm: str, demos: list[Episode], pi0: Path) -> Iterator[dict[str, Any]]:
+        """One arm's entries, round by round: collect from its current policy, select, retrain on
+        the demos and everything it selected so far, evaluate (paper, Method)."""
+        cfg = self.config
+        exploration = cfg.baseline if arm == "baseline" else cfg.exploration
+        stop = cannot_be_selected(cfg.threshold, cfg.collect_attempts) if cfg.early_stop else None
+        current, selected = pi0, []
         for r in range(cfg.rounds):
-            entry: dict[str, Any] = {}
-            for arm in cfg.arms:
-                exploration = cfg.baseline if arm == "baseline" else cfg.exploration
-                meta = {"round": r, "arm": arm, "training_seed": seed}
-                name = Path(f"seed{seed}/round{r}/{arm}/collect.hdf5")
-                stop = cannot_be_selected(cfg.threshold, cfg.collect_attempts) if cfg.early_stop else None
-                collected = self._replayed(seed, r, name, exploration, meta, stop) or self.rollouts(
-                    current[arm], name, cfg.collect_states, cfg.collect_attempts, exploration, collection_seed(r), meta, stop
-                )
-                kept = cfg.selector(collected, demos)(collected)
-                selected[arm] += kept
-                current[arm] = self.policy(seed, r + 1, arm, demos + selected[arm], current[arm])
-                entry[arm] = {
-                    "collected": success_summary(collected),
-                    "selected": len(kept),
-                    "training_episodes": len(demos) + len(selected[arm]),
-                    "eval": self._evaluate(current[arm], seed, r + 1, arm),
-                }
-            yield entry
+            meta = {"round": r, "arm": arm, "training_seed": seed}
+            name = Path(f"seed{seed}/round{r}/{arm}/collect.hdf5")
+            collected = self._replayed(seed, r, name, exploration, meta, stop) or self.rollouts(
+                current, name, cfg.collect_states, cfg.collect_attempts, exploration, collection_seed(r), meta, stop
+            )
+            kept = cfg.selector(collected, demos)(collected)
+            selected += kept
+            current = self.policy(seed, r + 1, arm, demos + selected, current)
+            yield {
+                "collected": success_summary(collected),
+                "selected": len(kept),
+                "training_episodes": len(demos) + len(selected),
+                "eval": self._evaluate(current, seed, r + 1, arm),
+            }
+
+    def _play_arms_apart(self, seed: int) -> None:
+        """Play every arm's rounds of ``seed`` in its own process; raise if one fails."""
+        self.close()  # the arm processes make their own workers
+        spawn = multiprocessing.get_context("spawn")  # torch is not fork-safe once it has threads
+        args = (self.config, self.out, self._given_env_fn, self.progress, self.backend, self.address, seed)
+        procs = {arm: spawn.Process(target=_play_arm, args=(*args, arm), name=f"sime-{arm}") for arm in self.config.arms}
+        try:
+            for proc in procs.values():
+                proc.start()
+            for proc in procs.values():
+                proc.join()
+        finally:
+            for proc in procs.values():
+                if proc.is_alive():
+                    proc.terminate()  # killed here (Ctrl-C): the run resumes from what they wrote
+                    proc.join()
+        failed = [arm for arm, proc in procs.items() if proc.exitcode != 0]
+        if failed:
+            raise RuntimeError(
+                f"the process of arm(s) {failed} exited with {[procs[a].exitcode for a in failed]}; see its traceback above"
+            )
 
     def _replayed(
         self, seed: int, round_: int, name: Path, exploration: Exploration, meta: dict, stop: Callable | None
@@ -266,6 +306,36 @@ class ImproveRun:
         tmp.replace(self.out / "results.json")
 
 
+def _play_arm(
+    config: ImproveConfig,
+    out: Path,
+    env_fn: Callable | None,
+    progress: bool,
+    backend: Backend,
+    address: str | None,
+    seed: int,
+    arm: str,
+) -> None:
+    """An arm process: play ``arm``'s rounds of ``seed`` into ``out``, after π0 (:meth:`ImproveRun._play_arms_apart`)."""
+    run = ImproveRun(config, out, env_fn, progress, backend, address)
+    try:
+        demos = run.demos()
+        for _ in run._arm_rounds(seed, arm, demos, run.policy(seed, 0, "init", demos, None)):
+            pass
+    finally:
+        run.close()
+
+
+def _check_picklable(env_fn: Callable) -> None:
+    try:
+        pickle.dumps(env_fn)
+    except Exception as err:
+        raise ValueError(
+            f"parallel_arms sends env_fn to the arm processes, but {env_fn!r} cannot be pickled ({err}); "
+            "pass a module-level function or a functools.partial of one"
+        ) from None
+
+
 def _label(folder: Path, stage: str) -> str:
     """A progress bar's label: ``seed0/round1/sime`` and ``eval`` → ``seed0 round1 sime: eval``."""
     return f"{' '.join(folder.parts)}: {stage}"
@@ -298,8 +368,14 @@ def summarize(results: Results) -> dict[str, list[SummaryRow]]:
 
 
 def run_improve(
-    config: ImproveConfig, out: str | Path, progress: bool = True, backend: Backend = "local", address: str | None = None
+    config: ImproveConfig,
+    out: str | Path,
+    progress: bool = True,
+    backend: Backend = "local",
+    address: str | None = None,
+    parallel_arms: bool = False,
 ) -> Results:
     """Run (or resume) the whole loop into ``out``; returns what it writes to ``results.json``.
-    ``backend="ray"`` plays rollouts on the Ray cluster at ``address`` (:mod:`sime.ray_backend`)."""
-    return ImproveRun(config, out, progress=progress, backend=backend, address=address).run()
+    ``backend="ray"`` plays rollouts on the Ray cluster at ``address`` (:mod:`sime.ray_backend`);
+    ``parallel_arms`` plays the arms after π0 in one process each (same results)."""
+    return ImproveRun(config, out, progress=progress, backend=backend, address=address, parallel_arms=parallel_arms).run()

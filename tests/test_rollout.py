@@ -245,6 +245,27 @@ def test_round_0_baseline_collection_reuses_pi0_in_sample_attempts(tmp_path):
         np.testing.assert_allclose(a.actions, b.actions, atol=1e-5)
 
 
+def test_arms_played_in_their_own_processes_give_the_one_process_run(tmp_path):
+    cfg = ImproveConfig(
+        **TINY_LOOP,
+        eval_attempts=2,
+        rounds=2,
+        train={"iterations": 20, "batch_size": 16},
+        max_episode_steps=20,
+        policy={"denoiser": "mlp", "horizon": 8, "n_action_steps": 4},
+    )
+    one = run_improve(cfg, tmp_path / "one", progress=False)
+    apart = run_improve(cfg, tmp_path / "apart", progress=False, parallel_arms=True)
+    assert apart == one and [list(r) for r in apart["seeds"]["0"]["rounds"]] == [["init"]] + [["baseline", "sime"]] * 2
+    for arm in ("baseline", "sime"):
+        a, b = (read_hdf5(tmp_path / run / f"seed0/round1/{arm}/collect.hdf5") for run in ("one", "apart"))
+        assert [e.key for e in a] == [e.key for e in b]
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x.actions, y.actions)
+    with pytest.raises(ValueError, match="cannot be pickled"):
+        ImproveRun(cfg, tmp_path / "one", env_fn=lambda: make_env("reach-v3"), progress=False, parallel_arms=True)
+
+
 def test_early_stopped_cuts_each_state_where_a_collection_would():
     from sime.episodes import Episode
     from sime.rollout import early_stopped
