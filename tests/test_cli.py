@@ -174,3 +174,8 @@ def test_ray_flag_picks_the_backend_of_collect_eval_and_improve(flags, backend):
 
     for argv in (["eval", "p.pt", "reach-v3"], ["collect", "p.pt", "reach-v3", "-o", "e.hdf5"], ["improve"]):
         assert _backend(build_parser().parse_args(argv + flags)) == backend
+
+
+def test_parallel_arms_flag_is_off_unless_given():
+    assert not build_parser().parse_args(["improve"]).parallel_arms
+    assert build_parser().parse_args(["improve", "--parallel-arms", "--rounds", "2"]).parallel_arms
