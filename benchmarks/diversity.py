@@ -39,6 +39,9 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
     # pick-place-wall's own π0 trained twice as long (the 120k rows):
     OMP_NUM_THREADS=1 python benchmarks/diversity.py pick-place-wall-v3 --denoiser mlp --iterations 120000 --states 100 \
         --max-episode-steps 300 --curve 60000,90000,120000 --curve-states 50 --settings none,modal_norm0.1_annealed
+    # and on Can-20's (seed 0), 50 states, 35 min per setting on one core:
+    OMP_NUM_THREADS=1 python benchmarks/diversity.py Can --demos 20 --max-episode-steps 300 --states 50 \
+        --num-envs 1 --pi0 runs/table1/Can_seed0/seed0/round0/init/policy.pt --settings none
     python benchmarks/diversity.py --report     # rebuild the plots and table.txt from summary.json
 """
 
@@ -267,7 +270,7 @@ def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int, pi0: 
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7)
     fig.suptitle(
-        f"{task}, demos {demo_strategies.replace('_', ' ')}, {denoiser} π0 after {train_steps:,} steps: "
+        f"{task}, demos {demo_strategies.replace('_', ' ')}, {denoiser} π0 after {train_steps:,} steps:\n"
         "outcomes per initial state",
         fontsize=10,
     )
