@@ -18,7 +18,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
+import os
 import pickle
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -238,7 +241,7 @@ class ImproveRun:
         """Play every arm's rounds of ``seed`` in its own process; raise if one fails."""
         self.close()  # the arm processes make their own workers
         spawn = multiprocessing.get_context("spawn")  # torch is not fork-safe once it has threads
-        args = (self.config, self.out, self._given_env_fn, self.progress, self.backend, self.address, seed)
+        args = (self.config, self.out, self._given_env_fn, self.progress, self.backend, self.address, os.getpid(), seed)
         procs = {arm: spawn.Process(target=_play_arm, args=(*args, arm), name=f"sime-{arm}") for arm in self.config.arms}
         try:
             for proc in procs.values():
@@ -313,10 +316,12 @@ def _play_arm(
     progress: bool,
     backend: Backend,
     address: str | None,
+    driver: int,
     seed: int,
     arm: str,
 ) -> None:
     """An arm process: play ``arm``'s rounds of ``seed`` into ``out``, after π0 (:meth:`ImproveRun._play_arms_apart`)."""
+    threading.Thread(target=_exit_with_parent, args=(driver,), daemon=True).start()
     run = ImproveRun(config, out, env_fn, progress, backend, address)
     try:
         demos = run.demos()
@@ -324,6 +329,14 @@ def _play_arm(
             pass
     finally:
         run.close()
+
+
+def _exit_with_parent(driver: int) -> None:
+    """End this arm process once its driver is gone (even SIGKILLed, even before this process
+    got here): a rerun of the driver would otherwise start a second writer of the same files."""
+    while os.getppid() == driver:
+        time.sleep(1.0)
+    os._exit(1)
 
 
 def _check_picklable(env_fn: Callable) -> None:

@@ -3,7 +3,11 @@
 import dataclasses
 import json
 import shutil
+import subprocess
+import sys
+import time
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -264,6 +268,53 @@ def test_arms_played_in_their_own_processes_give_the_one_process_run(tmp_path):
             np.testing.assert_array_equal(x.actions, y.actions)
     with pytest.raises(ValueError, match="cannot be pickled"):
         ImproveRun(cfg, tmp_path / "one", env_fn=lambda: make_env("reach-v3"), progress=False, parallel_arms=True)
+
+
+def _arm_processes(driver: int) -> list[int]:
+    """The spawned children of ``driver`` (Linux /proc): its arm processes once they started."""
+    pids = []
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            spawned = b"spawn_main" in (proc / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):  # ended meanwhile
+            continue
+        if ppid == driver and spawned:
+            pids.append(int(proc.name))
+    return pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
+    # 400 collection attempts of 200 steps each: the arms are still collecting when the driver dies
+    cfg = dict(TINY_LOOP, collect_states=200, eval_attempts=2, max_episode_steps=200)
+    cfg.update(train={"iterations": 20, "batch_size": 16}, policy={"denoiser": "mlp", "horizon": 8, "n_action_steps": 4})
+    (tmp_path / "config.json").write_text(json.dumps(ImproveConfig(**cfg).to_dict()))
+    script = (
+        "import sys; from sime.config import ImproveConfig; from sime.loop import run_improve; "
+        "run_improve(ImproveConfig.from_file(sys.argv[1]), sys.argv[2], progress=False, parallel_arms=True)"
+    )
+    driver = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "config.json"), str(tmp_path / "run")])
+    try:
+        deadline = time.monotonic() + 120
+        while len(arms := _arm_processes(driver.pid)) < 2:
+            assert driver.poll() is None and time.monotonic() < deadline, "the arm processes never started"
+            time.sleep(0.2)
+        time.sleep(3)
+        assert all(_alive(pid) for pid in arms)  # playing their collections
+    finally:
+        driver.kill()
+        driver.wait()
+    deadline = time.monotonic() + 20
+    while any(_alive(pid) for pid in arms) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(pid) for pid in arms)
 
 
 def test_early_stopped_cuts_each_state_where_a_collection_would():
