@@ -10,7 +10,7 @@ SIME arm alone, for selection and ablation variants compared against one full ru
 
 After π0 the arms share nothing, so ``parallel_arms=True`` plays each arm's rounds in its own
 process (one core each) and then gathers them from disk as a resumed run would: the same files
-and results as one process, in about half the wall time on two cores.
+and results as one process, with the arms at once instead of in turn on two cores.
 """
 
 from __future__ import annotations
