@@ -62,6 +62,10 @@ class ImproveRun:
     ):
         if parallel_arms and env_fn is not None:
             _check_picklable(env_fn)
+        if parallel_arms and backend == "ray" and address is None:
+            raise ValueError(
+                "parallel_arms with backend='ray' needs the address of a running cluster: each arm would start its own"
+            )
         self._given_env_fn = env_fn  # an arm process needs it pickled, or None to build its own
         if env_fn is None:  # the task suites know their names: check before anything is written
             from sime.envs import canonical_task

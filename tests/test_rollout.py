@@ -268,6 +268,8 @@ def test_arms_played_in_their_own_processes_give_the_one_process_run(tmp_path):
             np.testing.assert_array_equal(x.actions, y.actions)
     with pytest.raises(ValueError, match="cannot be pickled"):
         ImproveRun(cfg, tmp_path / "one", env_fn=lambda: make_env("reach-v3"), progress=False, parallel_arms=True)
+    with pytest.raises(ValueError, match="running cluster"):
+        ImproveRun(cfg, tmp_path / "one", progress=False, backend="ray", parallel_arms=True)
 
 
 def _arm_processes(driver: int) -> list[int]:
@@ -300,7 +302,8 @@ def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
         "import sys; from sime.config import ImproveConfig; from sime.loop import run_improve; "
         "run_improve(ImproveConfig.from_file(sys.argv[1]), sys.argv[2], progress=False, parallel_arms=True)"
     )
-    driver = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "config.json"), str(tmp_path / "run")])
+    root = Path(__file__).parents[1]  # where `python -c` finds sime, installed or not
+    driver = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "config.json"), str(tmp_path / "run")], cwd=root)
     try:
         deadline = time.monotonic() + 120
         while len(arms := _arm_processes(driver.pid)) < 2:
