@@ -389,7 +389,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--parallel-arms",
         action="store_true",
-        help="after pi0, play each arm in its own process (same results; about half the wall time on 2 cores)",
+        help="after pi0, play each arm in its own process (same results; the arms at once on 2 cores)",
     )
     _add_ray(p)
     _add_settings(p)

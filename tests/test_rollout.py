@@ -272,25 +272,31 @@ def test_arms_played_in_their_own_processes_give_the_one_process_run(tmp_path):
         ImproveRun(cfg, tmp_path / "one", progress=False, backend="ray", parallel_arms=True)
 
 
+def _stat(proc: Path) -> list[str]:
+    """A process's /proc stat fields after its name: state, parent pid, ...; [] once it is gone."""
+    try:
+        return (proc / "stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return []
+
+
 def _arm_processes(driver: int) -> list[int]:
     """The spawned children of ``driver`` (Linux /proc): its arm processes once they started."""
     pids = []
     for proc in Path("/proc").glob("[0-9]*"):
+        fields = _stat(proc)
         try:
-            ppid = int((proc / "stat").read_text().rsplit(")", 1)[1].split()[1])
             spawned = b"spawn_main" in (proc / "cmdline").read_bytes()
-        except (OSError, IndexError, ValueError):  # ended meanwhile
+        except OSError:  # ended meanwhile
             continue
-        if ppid == driver and spawned:
+        if fields and int(fields[1]) == driver and spawned:
             pids.append(int(proc.name))
     return pids
 
 
 def _alive(pid: int) -> bool:
-    try:
-        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+    fields = _stat(Path("/proc") / str(pid))
+    return bool(fields) and fields[0] != "Z"
 
 
 def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
