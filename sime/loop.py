@@ -37,7 +37,7 @@ from sime.metrics import success_summary
 from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
 from sime.rollout import Backend, Exploration, collect, early_stopped, make_vector_env, state_seeds, worker_start_method
 from sime.selection import cannot_be_selected
-from sime.storage import EpisodeStore, parts_folder, read_env_args, read_hdf5, write_hdf5
+from sime.storage import EpisodeStore, count_episodes, parts_folder, read_env_args, read_hdf5, write_hdf5
 
 EVAL_SEED = 1_000_003  # evaluation states; collection rounds use collection_seed(r)
 
@@ -246,7 +246,8 @@ class ImproveRun:
         self.close()  # the arm processes make their own workers
         spawn = multiprocessing.get_context("spawn")  # torch is not fork-safe once it has threads
         args = (self.config, self.out, self._given_env_fn, self.progress, self.backend, self.address, os.getpid(), seed)
-        procs = {arm: spawn.Process(target=_play_arm, args=(*args, arm), name=f"sime-{arm}") for arm in self.config.arms}
+        arms = [arm for arm in self.config.arms if not self._arm_played(seed, arm)]  # a resume skips finished arms
+        procs = {arm: spawn.Process(target=_play_arm, args=(*args, arm), name=f"sime-{arm}") for arm in arms}
         try:
             for proc in procs.values():
                 proc.start()
@@ -262,6 +263,14 @@ class ImproveRun:
             raise RuntimeError(
                 f"the process of arm(s) {failed} exited with {[procs[a].exitcode for a in failed]}; see its traceback above"
             )
+
+    def _arm_played(self, seed: int, arm: str) -> bool:
+        """Whether ``arm`` of ``seed`` wrote its last files: the last round's evaluations, all episodes in."""
+        cfg, last = self.config, self.out / f"seed{seed}/round{self.config.rounds}/{arm}"
+        wanted = {"eval.hdf5": cfg.eval_states * cfg.eval_attempts}
+        if cfg.in_sample_eval:
+            wanted["eval_in_sample.hdf5"] = cfg.collect_states * cfg.eval_attempts
+        return all(count_episodes(last / name) == n for name, n in wanted.items())
 
     def _replayed(
         self, seed: int, round_: int, name: Path, exploration: Exploration, meta: dict, stop: Callable | None
@@ -340,6 +349,8 @@ def _exit_with_parent(driver: int) -> None:
     got here): a rerun of the driver would otherwise start a second writer of the same files."""
     while os.getppid() == driver:
         time.sleep(1.0)
+    for worker in multiprocessing.active_children():
+        worker.terminate()  # an env worker left behind would print a BrokenPipeError traceback
     os._exit(1)
 
 

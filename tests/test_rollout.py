@@ -266,6 +266,10 @@ def test_arms_played_in_their_own_processes_give_the_one_process_run(tmp_path):
         assert [e.key for e in a] == [e.key for e in b]
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x.actions, y.actions)
+    (tmp_path / "one/seed0/round2/sime/eval.hdf5").unlink()  # as if killed in the sime arm's last evaluation
+    resumed = ImproveRun(cfg, tmp_path / "one", progress=False, parallel_arms=True)
+    assert [resumed._arm_played(0, arm) for arm in ("baseline", "sime")] == [True, False]  # only sime is respawned
+    assert resumed.run() == one
     with pytest.raises(ValueError, match="cannot be pickled"):
         ImproveRun(cfg, tmp_path / "one", env_fn=lambda: make_env("reach-v3"), progress=False, parallel_arms=True)
     with pytest.raises(ValueError, match="running cluster"):
@@ -280,16 +284,17 @@ def _stat(proc: Path) -> list[str]:
         return []
 
 
-def _arm_processes(driver: int) -> list[int]:
-    """The spawned children of ``driver`` (Linux /proc): its arm processes once they started."""
+def _children(parent: int, spawned: bool = False) -> list[int]:
+    """The child processes of ``parent`` (Linux /proc); ``spawned``: only those started by
+    multiprocessing's spawn, which are a driver's arm processes once they started."""
     pids = []
     for proc in Path("/proc").glob("[0-9]*"):
         fields = _stat(proc)
         try:
-            spawned = b"spawn_main" in (proc / "cmdline").read_bytes()
+            spawn = b"spawn_main" in (proc / "cmdline").read_bytes()
         except OSError:  # ended meanwhile
             continue
-        if fields and int(fields[1]) == driver and spawned:
+        if fields and int(fields[1]) == parent and (spawn or not spawned):
             pids.append(int(proc.name))
     return pids
 
@@ -309,21 +314,26 @@ def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
         "run_improve(ImproveConfig.from_file(sys.argv[1]), sys.argv[2], progress=False, parallel_arms=True)"
     )
     root = Path(__file__).parents[1]  # where `python -c` finds sime, installed or not
-    driver = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "config.json"), str(tmp_path / "run")], cwd=root)
+    stderr = tmp_path / "stderr.txt"
+    with stderr.open("w") as err:
+        argv = [sys.executable, "-c", script, str(tmp_path / "config.json"), str(tmp_path / "run")]
+        driver = subprocess.Popen(argv, cwd=root, stderr=err)
     try:
         deadline = time.monotonic() + 120
-        while len(arms := _arm_processes(driver.pid)) < 2:
-            assert driver.poll() is None and time.monotonic() < deadline, "the arm processes never started"
+        while len(arms := _children(driver.pid, spawned=True)) < 2 or not all(_children(arm) for arm in arms):
+            assert driver.poll() is None and time.monotonic() < deadline, "the arms never started their env workers"
             time.sleep(0.2)
         time.sleep(3)
-        assert all(_alive(pid) for pid in arms)  # playing their collections
+        workers = [w for arm in arms for w in _children(arm)]
+        assert all(_alive(pid) for pid in arms + workers)  # playing their collections
     finally:
         driver.kill()
         driver.wait()
     deadline = time.monotonic() + 20
-    while any(_alive(pid) for pid in arms) and time.monotonic() < deadline:
+    while any(_alive(pid) for pid in arms + workers) and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not any(_alive(pid) for pid in arms)
+    assert not any(_alive(pid) for pid in arms + workers)
+    assert "BrokenPipeError" not in stderr.read_text()  # their env workers ended quietly with them
 
 
 def test_early_stopped_cuts_each_state_where_a_collection_would():
