@@ -151,13 +151,15 @@ def test_exploring_restores_the_denoiser(policy):
 
 # The smallest loop on a real simulator: 2 demos, 2 x 2 collection, 2 evaluation states.
 TINY_LOOP = dict(task="reach-v3", demos=2, collect_states=2, collect_attempts=2, eval_states=2, num_envs=2)
+TINY_TRAIN = {"iterations": 20, "batch_size": 16}
+TINY_MLP = {"denoiser": "mlp", "horizon": 8, "n_action_steps": 4}
 
 
 def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     cfg = ImproveConfig(
         **TINY_LOOP,
         eval_attempts=2,
-        train={"iterations": 20, "batch_size": 16},
+        train=TINY_TRAIN,
         max_episode_steps=20,
         policy={"down_dims": [16, 32], "step_embed_dim": 16},
     )
@@ -228,9 +230,9 @@ def test_round_0_baseline_collection_reuses_pi0_in_sample_attempts(tmp_path):
         in_sample_eval=True,
         early_stop=True,
         arms=("baseline",),
-        train={"iterations": 20, "batch_size": 16},
+        train=TINY_TRAIN,
         max_episode_steps=20,
-        policy={"denoiser": "mlp", "horizon": 8, "n_action_steps": 4},
+        policy=TINY_MLP,
     )
     run_improve(cfg, tmp_path, progress=False)
     reused = read_hdf5(tmp_path / "seed0/round0/baseline/collect.hdf5")
@@ -254,9 +256,9 @@ def test_arms_played_in_their_own_processes_give_the_one_process_run(tmp_path):
         **TINY_LOOP,
         eval_attempts=2,
         rounds=2,
-        train={"iterations": 20, "batch_size": 16},
+        train=TINY_TRAIN,
         max_episode_steps=20,
-        policy={"denoiser": "mlp", "horizon": 8, "n_action_steps": 4},
+        policy=TINY_MLP,
     )
     one = run_improve(cfg, tmp_path / "one", progress=False)
     apart = run_improve(cfg, tmp_path / "apart", progress=False, parallel_arms=True)
@@ -307,7 +309,7 @@ def _alive(pid: int) -> bool:
 def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
     # 400 collection attempts of 200 steps each: the arms are still collecting when the driver dies
     cfg = dict(TINY_LOOP, collect_states=200, eval_attempts=2, max_episode_steps=200)
-    cfg.update(train={"iterations": 20, "batch_size": 16}, policy={"denoiser": "mlp", "horizon": 8, "n_action_steps": 4})
+    cfg.update(train=TINY_TRAIN, policy=TINY_MLP)
     (tmp_path / "config.json").write_text(json.dumps(ImproveConfig(**cfg).to_dict()))
     script = (
         "import sys; from sime.config import ImproveConfig; from sime.loop import run_improve; "
@@ -361,7 +363,7 @@ def test_improve_runs_on_camera_images_end_to_end(tmp_path):
         arms=("sime",),
         exploration=Exploration("modal", noise_scale=0.5, noise_units="normalized"),
         train={"iterations": 10, "batch_size": 8},
-        policy={"denoiser": "mlp", "horizon": 8, "n_action_steps": 4, "image_feature_dim": 8},
+        policy=dict(TINY_MLP, image_feature_dim=8),
         max_episode_steps=12,
         cameras=("corner",),
         image_size=32,
@@ -421,7 +423,7 @@ def test_paper_protocol_runs_the_loop_with_the_mlp_and_evaluates_in_sample(tmp_p
         "collect_attempts": 2,
         "eval_states": 2,
         "eval_attempts": 1,
-        "train": {"iterations": 20, "batch_size": 16, "warmup": 5},
+        "train": dict(TINY_TRAIN, warmup=5),
         "max_episode_steps": 25,
         "num_envs": 2,
         "policy": {"denoiser": "mlp", "mlp_width": 32, "mlp_depth": 1, "step_embed_dim": 16},
