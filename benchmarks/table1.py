@@ -194,7 +194,11 @@ def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[s
     over seeds: where the gains come from. Both arms regress towards the mean on states
     picked by π0's own low score, so only the arms' difference on the same states speaks to
     SIME's claim of rescuing hard states; its CI resamples seeds and states crossed, as the
-    table's do, and averages the part's cells."""
+    table's do, and averages the part's cells.
+
+    Two measures of that regression, with two seeds or more: ``control``, the π0s of the other
+    seeds (demos alone, a new seed) on each seed's hard states; and the part ``every_seed``,
+    the states that every seed's π0 solves < ``threshold`` (hard by the state, not by a seed's luck)."""
 
     def part(mask: np.ndarray) -> dict[str, Any]:
         if not mask.any():
@@ -207,8 +211,14 @@ def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[s
             "sime_minus_baseline_ci": list(interval(boot[:, 2] - boot[:, 1])),
         }
 
-    hard = grids[0] < threshold
-    return {"threshold": threshold, "hard": part(hard), "easy": part(~hard)}
+    pi0 = grids[0]
+    hard = pi0 < threshold
+    parts = {"threshold": threshold, "hard": part(hard), "easy": part(~hard)}
+    others = [pi0[j][hard[i]] for i in range(len(pi0)) for j in range(len(pi0)) if j != i]
+    parts["hard"]["control"] = float(np.concatenate(others).mean()) if others and hard.any() else None
+    if len(pi0) > 1:
+        parts["every_seed"] = part(np.broadcast_to(hard.all(axis=0), hard.shape))
+    return parts
 
 
 def arm_grids(units: list[dict[str, Any]], in_sample: bool = False) -> list[np.ndarray]:
@@ -354,10 +364,16 @@ def difficulty_line(task: str, parts: dict[str, Any]) -> str:
         low, high = p["sime_minus_baseline_ci"]
         return "/".join(f"{p[a]:.3f}" for a in ARMS) + f" (SIME - base [{low:+.3f}, {high:+.3f}])"
 
-    return (
-        f"{task}: on states pi0 solves < {parts['threshold']} ({parts['hard']['states']} state-seeds) pi0/base/SIME "
+    hard = parts["hard"]
+    line = (
+        f"{task}: on states pi0 solves < {parts['threshold']} ({hard['states']} state-seeds) pi0/base/SIME "
         f"{part('hard')}; on the other {parts['easy']['states']} {part('easy')}"
     )
+    if hard.get("control") is not None:
+        line += f"; other seeds' pi0 on those hard states {hard['control']:.3f} (regression to the mean)"
+    if "every_seed" in parts:
+        line += f"; on the {parts['every_seed']['states']} state-seeds hard for every seed's pi0 {part('every_seed')}"
+    return line
 
 
 def plot(records: list[dict[str, Any]]) -> None:
