@@ -76,7 +76,7 @@ COMMON: dict[str, Any] = {
 TASKS: dict[str, dict[str, Any]] = {
     "pick-place-wall-v3": {"max_episode_steps": 300},
     # its seed-0 pi0 (10 demos) solved 0.982 of 100 x 5 held-out attempts, 95 % of states
-    # every time: a ceiling that leaves about one state in 100 to select (README)
+    # every time: a ceiling that leaves about one state in 100 to select (benchmarks/RESULTS.md)
     "push-wall-v3": {"max_episode_steps": 300},
     # the slowest strategy (right, around the wall) succeeds in ~120 steps
     "reach-wall-v3": {"max_episode_steps": 200},
