@@ -61,7 +61,7 @@ from sime.config import DemoStrategies
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset, load_policy, train
 from sime.diffusion.train import checkpoint_metadata, snapshot_path, trained_steps
 from sime.envs import rollout_env_factory
-from sime.envs.demos import write_demos
+from sime.envs.demos import env_args_for, write_demos
 from sime.loop import EVAL_SEED, collection_seed
 from sime.metrics import outcome_matrix, outcome_stats
 from sime.protocol import paper_config
@@ -137,7 +137,7 @@ class Study:
         if self.envs is None:
             # workers restore each state for every trial of both the curve and the settings
             self.envs = make_vector_env(self.env_fn, self.args.num_envs, max(self.args.trials, self.args.curve_trials))
-        store = EpisodeStore(self.work / f"{name}.hdf5")
+        store = EpisodeStore(self.work / f"{name}.hdf5", env_args_for(self.args.task))
         stored = len(store)
         start = time.perf_counter()
         episodes = collect(

@@ -183,6 +183,7 @@ def _rollouts(args: argparse.Namespace, exploration: Exploration, store_path: Pa
     from sime.diffusion import load_policy
     from sime.diffusion.train import checkpoint_metadata
     from sime.envs import canonical_task, rollout_env_factory
+    from sime.envs.demos import env_args_for
     from sime.rollout import collect
     from sime.storage import EpisodeStore
 
@@ -190,8 +191,8 @@ def _rollouts(args: argparse.Namespace, exploration: Exploration, store_path: Pa
     trained = checkpoint_metadata(args.policy)
     if trained.get("task") and canonical_task(trained["task"]) != task:
         raise ValueError(f"{args.policy} was trained on {trained['task']}, not {task}")
-    store = EpisodeStore(store_path) if store_path else None
     cameras = trained.get("cameras", ())  # an image policy's envs render what it was trained on
+    store = EpisodeStore(store_path, env_args_for(task, cameras, trained.get("image_size", 84))) if store_path else None
     episodes = collect(
         load_policy(args.policy),
         rollout_env_factory(task, args.max_episode_steps, cameras, trained.get("image_size", 84)),

@@ -98,6 +98,12 @@ class ImproveRun:
         cfg = self.config
         return rollout_env_factory(cfg.task, cfg.max_episode_steps, cfg.cameras, cfg.image_size)
 
+    def _env_args(self) -> dict[str, Any]:
+        """robomimic's ``env_args`` for the run's episode stores, so that a store says its task."""
+        from sime.envs.demos import env_args_for
+
+        return env_args_for(self.config.task, self.config.cameras, self.config.image_size)
+
     def _check_disjoint_states(self) -> None:
         evaluation = set(state_seeds(EVAL_SEED, self.config.eval_states))
         for r in range(self.config.rounds):
@@ -155,7 +161,7 @@ class ImproveRun:
         meta,
         stop_state: Callable[[int, int], bool] | None = None,
     ) -> list[Episode]:
-        store = EpisodeStore(self.out / name)
+        store = EpisodeStore(self.out / name, self._env_args())
         policy = load_policy(policy_path)
         episodes = collect(
             policy,

@@ -18,11 +18,12 @@ pytest.importorskip("metaworld")
 from sime import ExplorationSampler  # noqa: E402
 from sime.config import ImproveConfig  # noqa: E402
 from sime.envs import make_env  # noqa: E402
+from sime.envs.demos import task_from_env_args  # noqa: E402
 from sime.loop import ImproveRun, run_improve  # noqa: E402
 from sime.metrics import success_summary  # noqa: E402
 from sime.report import comparison_table, write_report  # noqa: E402
 from sime.rollout import Exploration, collect, exploring  # noqa: E402
-from sime.storage import EpisodeStore, read_hdf5  # noqa: E402
+from sime.storage import EpisodeStore, read_env_args, read_hdf5  # noqa: E402
 
 ENV = partial(make_env, "reach-v3", max_episode_steps=24)
 
@@ -179,6 +180,7 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     )
     collected = read_hdf5(tmp_path / "seed0/round0/sime/collect.hdf5")
     assert {e.metadata["arm"] for e in collected} == {"sime"} and collected[0].metadata["exploration"]["kind"] == "modal"
+    assert task_from_env_args(read_env_args(tmp_path / "seed0/round0/sime/collect.hdf5")) == "reach-v3"
     stamp = (tmp_path / "seed0/round1/sime/policy.pt").stat().st_mtime
     assert run_improve(cfg, tmp_path, progress=False)["summary"] == results["summary"]
     assert (tmp_path / "seed0/round1/sime/policy.pt").stat().st_mtime == stamp
@@ -380,6 +382,12 @@ def test_improve_runs_on_camera_images_end_to_end(tmp_path):
 
     args = ["eval", str(tmp_path / "seed0/round1/sime/policy.pt"), "reach-v3", "--states", "1", "--attempts", "1"]
     assert main([*args, "--num-envs", "1", "--max-episode-steps", "5"]) == 0
+    # `sime collect` records in its store the task and cameras the rollouts ran with
+    args[0], store = "collect", tmp_path / "more.hdf5"
+    assert main([*args, "--num-envs", "1", "--max-episode-steps", "5", "--noise-units", "normalized", "-o", str(store)]) == 0
+    env_args = read_env_args(store)
+    assert task_from_env_args(env_args) == "reach-v3" and env_args["env_kwargs"]["camera_names"] == ["corner"]
+    assert read_env_args(tmp_path / "seed0/round0/sime/collect.hdf5") == env_args  # and so does the loop
 
 
 @pytest.mark.parametrize(
