@@ -254,11 +254,11 @@ def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int, pi0: 
     ]
     order = list(exploration_settings())
     rows.sort(key=lambda r: order.index(r["setting"]) if r["setting"] in order else len(order))
-    fig, axes = plt.subplots(1, len(rows) + 1, figsize=(2.4 * (len(rows) + 1), 2.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(rows) + 1, figsize=(2.4 * (len(rows) + 1), 3.8), squeeze=False)
     for ax, row in zip(axes[0], rows):
         hist = np.array(row["histogram"]) / row["states"]
         ax.bar(np.arange(len(hist)), hist, color="tab:blue")
-        ax.set_title(f"{row['setting']}\nSR {row['success_rate']:.2f}, ICC {row['icc']:.2f}", fontsize=8)
+        ax.set_title(f"{short(row['setting'])}\nSR {row['success_rate']:.2f}, ICC {row['icc']:.2f}", fontsize=8)
         ax.set_xlabel(f"successes of {row['trials']}", fontsize=8)
         ax.set_ylim(0, 1)
     axes[0][0].set_ylabel(f"share of {rows[0]['states']} states")
@@ -266,7 +266,7 @@ def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int, pi0: 
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [r["all_or_nothing"] for r in rows], 0.4, label="all or nothing")
     ax.bar(x + 0.2, [r["never_solved"] for r in rows], 0.4, label="never solved")
-    ax.set_xticks(x, [r["setting"].replace("modal_raw", "σ") for r in rows], rotation=70, fontsize=7)
+    ax.set_xticks(x, [short(r["setting"]) for r in rows], rotation=60, ha="right", fontsize=7)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=7)
     fig.suptitle(
@@ -277,6 +277,14 @@ def plot(task: str, demo_strategies: str, denoiser: str, train_steps: int, pi0: 
     fig.tight_layout()
     fig.savefig(OUT / f"{run_name(task, demo_strategies, denoiser, train_steps, pi0)}.png", dpi=110)
     plt.close(fig)
+
+
+def short(setting: str) -> str:
+    """A setting's name for a plot: ``modal_norm0.1_annealed`` → ``σ 0.1 annealed``."""
+    for prefix, name in (("modal_norm", "σ "), ("modal_raw", "σ raw ")):
+        if setting.startswith(prefix):
+            return name + setting.removeprefix(prefix).replace("_", " ")
+    return setting
 
 
 def write_table() -> str:
