@@ -104,7 +104,9 @@ class Study:
                 "max_episode_steps": args.max_episode_steps,
             },
         )
-        self.env_fn = rollout_env_factory(args.task, self.config.max_episode_steps)
+        hold = {"gripper_hysteresis": args.gripper_hysteresis} if args.gripper_hysteresis else {}
+        self.env_fn = rollout_env_factory(args.task, self.config.max_episode_steps, **hold)
+        self.suffix = f"+hold{args.gripper_hysteresis:g}" if args.gripper_hysteresis else ""  # a setting run on another env
         self.envs = None
 
     def demos(self):
@@ -184,12 +186,13 @@ class Study:
         settings = exploration_settings()
         for name in self.args.settings:
             outcomes, seconds = self.rollouts(
-                policy_path, name, settings[name], COLLECTION_SEED, self.args.states, self.args.trials
+                policy_path, name + self.suffix, settings[name], COLLECTION_SEED, self.args.states, self.args.trials
             )
             record = {
                 "task": self.args.task,
                 "demo_strategies": self.args.demo_strategies,
-                "setting": name,
+                "setting": name + self.suffix,
+                "gripper_hysteresis": self.args.gripper_hysteresis,
                 "exploration": settings[name].describe(),
                 "states": self.args.states,
                 "trials": self.args.trials,
@@ -342,6 +345,12 @@ def main() -> None:
     parser.add_argument("--curve-trials", type=int, default=2)
     parser.add_argument("--max-episode-steps", type=int, default=None, help="default: the protocol's limit")
     parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument(
+        "--gripper-hysteresis",
+        type=float,
+        default=0.0,
+        help="RoboMimic: a gripper command weaker than this keeps the last firm one (settings get '+hold<value>')",
+    )
     parser.add_argument(
         "--pi0",
         default=OWN,

@@ -74,6 +74,26 @@ def test_robosuite_reset_seed_repeats_and_wrapper_restores():
     other.close()
 
 
+def test_gripper_hysteresis_holds_the_last_firm_command_through_weak_ones():
+    moves = np.random.default_rng(1).uniform(-0.5, 0.5, (24, 7))
+    wavering, firm = moves.copy(), moves.copy()
+    wavering[:, 6] = np.tile([0.2, -0.8, 0.3, -0.1, 0.9, -0.3], 4)  # weak commands flip sign
+    firm[:, 6] = [-1, -1, -1, -1, 1, 1] + [1, -1, -1, -1, 1, 1] * 3  # what a 0.5 hysteresis executes, starting open
+
+    def play(env: RobomimicEnv, actions: np.ndarray) -> np.ndarray:
+        env.reset_to(state)
+        return rollout(env, actions)
+
+    plain, held = RobomimicEnv("Lift", seed=0), RobomimicEnv("Lift", seed=0, gripper_hysteresis=0.5)
+    plain.reset(seed=4)
+    state = plain.get_state()
+    assert np.array_equal(play(held, wavering), play(held, firm))  # firm commands pass through unchanged
+    assert np.abs(play(plain, wavering) - play(plain, firm)).max() > 1e-3  # robosuite alone follows each sign
+    assert held._gripper_dims.tolist() == [6]
+    with pytest.raises(ValueError, match="gripper_hysteresis"):
+        RobomimicEnv("Lift", gripper_hysteresis=1.5)
+
+
 def test_metaworld_restore_is_bitwise_and_success_is_sticky():
     env = MetaWorldEnv("pick-place-v3", seed=0)
     first, _ = env.reset(seed=1)

@@ -83,12 +83,13 @@ def register_envs() -> None:
 
 
 def rollout_env_factory(
-    task: str, max_episode_steps: int | None = None, cameras: Sequence[str] = (), image_size: int = 84
+    task: str, max_episode_steps: int | None = None, cameras: Sequence[str] = (), image_size: int = 84, **env_kwargs
 ) -> Callable[[], gym.Env]:
     """The env factory of collection and evaluation: success ends an episode; the task's own
     episode limit unless ``max_episode_steps`` is given; ``cameras`` add ``<camera>_image``
-    observations of ``image_size`` pixels."""
-    kwargs: dict = {"terminate_on_success": True}
+    observations of ``image_size`` pixels; ``env_kwargs`` go to the env (e.g. RoboMimic's
+    ``gripper_hysteresis``)."""
+    kwargs: dict = {"terminate_on_success": True, **env_kwargs}
     if cameras:
         kwargs.update(cameras=tuple(cameras), image_size=image_size)
     if max_episode_steps is not None:

@@ -73,6 +73,10 @@ class RobomimicEnv(gym.Env):
         cameras: robosuite cameras to render into ``<camera>_image`` keys (``agentview``,
             ``robot0_eye_in_hand``); rendering runs offscreen (``MUJOCO_GL=egl`` without a display, unless set).
         image_size: height and width of each camera image.
+        gripper_hysteresis: a gripper command weaker than this keeps the gripper's last
+            firm command (open or close) instead of its own sign; 0 (default) leaves every
+            command to robosuite, which executes its sign. A diagnostic for policies whose
+            gripper command hovers near 0 and flips sign (``benchmarks/failure_modes.py``).
         seed: seeds robosuite's generator (placements and initial joint noise).
         suite_kwargs: passed to ``robosuite.make`` (e.g. ``control_freq``).
 
@@ -92,6 +96,7 @@ class RobomimicEnv(gym.Env):
         seed: int | None = None,
         cameras: Sequence[str] = (),
         image_size: int = 84,
+        gripper_hysteresis: float = 0.0,
         **suite_kwargs: Any,
     ):
         if task not in TASKS:
@@ -100,6 +105,8 @@ class RobomimicEnv(gym.Env):
             cameras = (cameras,)
         if not isinstance(image_size, int) or image_size < 8:
             raise ValueError(f"image_size must be an int >= 8, got {image_size!r}")
+        if not 0.0 <= gripper_hysteresis <= 1.0:
+            raise ValueError(f"gripper_hysteresis must be in [0, 1], got {gripper_hysteresis!r}")
         _quiet_robosuite()
         import robosuite
         from robosuite.controllers import load_composite_controller_config
@@ -143,6 +150,8 @@ class RobomimicEnv(gym.Env):
         self.observation_space = gym.spaces.Dict([(k, self._space(k, raw[k].shape)) for k in self.obs_keys])
         low, high = self.suite.action_spec
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self.gripper_hysteresis = float(gripper_hysteresis)
+        self._gripper_dims = self._find_gripper_dims()
         self._succeeded = False
 
     # --- gymnasium API -------------------------------------------------------------------
@@ -158,6 +167,8 @@ class RobomimicEnv(gym.Env):
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape:
             raise ValueError(f"{self.task} expects actions of shape {self.action_space.shape}, got {action.shape}")
+        if self.gripper_hysteresis > 0:
+            action = self._held_gripper(action)
         raw, reward, _, _ = self.suite.step(np.clip(action, self.action_space.low, self.action_space.high))
         solved = bool(self.suite._check_success())
         self._succeeded |= solved
@@ -193,6 +204,24 @@ class RobomimicEnv(gym.Env):
         return self._fresh_observation(), self._info()
 
     # --- helpers ---------------------------------------------------------------------------
+    def _find_gripper_dims(self) -> np.ndarray:
+        """Where the grippers' commands sit in the action: each robot's slice of the action,
+        in robot order, split by its composite controller into arm and gripper parts."""
+        dims, offset = [], 0
+        for robot in self.suite.robots:
+            parts = robot.composite_controller._action_split_indexes
+            dims += [offset + i for name, (lo, hi) in parts.items() if name.endswith("gripper") for i in range(lo, hi)]
+            offset += robot.action_dim
+        return np.asarray(dims)
+
+    def _held_gripper(self, action: np.ndarray) -> np.ndarray:
+        command = action[self._gripper_dims]
+        firm = np.abs(command) >= self.gripper_hysteresis
+        self._firm_gripper = np.where(firm, np.sign(command), self._firm_gripper)
+        action = action.copy()
+        action[self._gripper_dims] = self._firm_gripper
+        return action
+
     def _rebuild(self, xml: str) -> None:
         self.suite.reset_from_xml_string(self.suite.edit_model_xml(xml))
         if self.cameras:  # a rebuilt model and render context start from the slow defaults
@@ -207,6 +236,7 @@ class RobomimicEnv(gym.Env):
         # Observables keep sampling timers, and after a reset relative fields lag one update:
         # restart the timers and force two updates so that reset and restore read the same.
         self._succeeded = False
+        self._firm_gripper = -np.ones(len(self._gripper_dims))  # every episode starts open
         for observable in self.suite._observables.values():
             observable.reset()
         self.suite._get_observations(force_update=True)
