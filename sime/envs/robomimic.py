@@ -76,7 +76,8 @@ class RobomimicEnv(gym.Env):
         gripper_hysteresis: a gripper command weaker than this keeps the gripper's last
             firm command (open or close) instead of its own sign; 0 (default) leaves every
             command to robosuite, which executes its sign. A diagnostic for policies whose
-            gripper command hovers near 0 and flips sign (``benchmarks/failure_modes.py``).
+            gripper command hovers near 0 and flips sign (``benchmarks/failure_modes.py``);
+            rollouts still record the policy's own commands.
         seed: seeds robosuite's generator (placements and initial joint noise).
         suite_kwargs: passed to ``robosuite.make`` (e.g. ``control_freq``).
 
