@@ -48,6 +48,7 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -106,7 +107,9 @@ class Study:
         )
         hold = {"gripper_hysteresis": args.gripper_hysteresis} if args.gripper_hysteresis else {}
         self.env_fn = rollout_env_factory(args.task, self.config.max_episode_steps, **hold)
-        self.suffix = f"+hold{args.gripper_hysteresis:g}" if args.gripper_hysteresis else ""  # a setting run on another env
+        # a setting run on another env, or executing another share of each chunk, is another setting
+        self.suffix = f"+hold{args.gripper_hysteresis:g}" if args.gripper_hysteresis else ""
+        self.suffix += f"+exec{args.n_action_steps}" if args.n_action_steps else ""
         self.envs = None
 
     def demos(self):
@@ -143,7 +146,7 @@ class Study:
         stored = len(store)
         start = time.perf_counter()
         episodes = collect(
-            load_policy(policy_path),
+            self.load(policy_path),
             self.env_fn,
             states,
             trials,
@@ -157,6 +160,13 @@ class Study:
         # a rerun that only reads a finished store back measures nothing: keep the first run's time
         seconds = time.perf_counter() - start if len(episodes) > stored else None
         return outcome_matrix(episodes, states, trials), seconds
+
+    def load(self, policy_path: Path) -> DiffusionPolicy:
+        """The policy, executing ``--n-action-steps`` of each predicted chunk if given."""
+        policy = load_policy(policy_path)
+        if self.args.n_action_steps:
+            policy.config = dataclasses.replace(policy.config, n_action_steps=self.args.n_action_steps)
+        return policy
 
     def curve(self, policy_path: Path) -> None:
         rows = []
@@ -193,6 +203,7 @@ class Study:
                 "demo_strategies": self.args.demo_strategies,
                 "setting": name + self.suffix,
                 "gripper_hysteresis": self.args.gripper_hysteresis,
+                "n_action_steps": self.args.n_action_steps,
                 "exploration": settings[name].describe(),
                 "states": self.args.states,
                 "trials": self.args.trials,
@@ -350,6 +361,12 @@ def main() -> None:
         type=float,
         default=0.0,
         help="RoboMimic: a gripper command weaker than this keeps the last firm one (settings get '+hold<value>')",
+    )
+    parser.add_argument(
+        "--n-action-steps",
+        type=int,
+        default=None,
+        help="execute this many actions of each predicted chunk instead of the trained number (settings get '+exec<K>')",
     )
     parser.add_argument(
         "--pi0",
