@@ -199,6 +199,9 @@ class EpisodeStore:
     :meth:`consolidate` folds the parts into the robomimic file at ``path`` (again
     atomically). Reopening a store sees every episode that was completed; keys
     ``(initial_state_id, attempt)`` are unique, so a resumed run can skip what is done.
+    A store has one writer: opening it clears the temporary file a killed writer left, so
+    to watch a store that is being written, read its parts with :func:`read_hdf5` or count
+    them with :func:`count_episodes` instead of opening it.
 
     Example:
         >>> import numpy as np, tempfile, os
