@@ -41,7 +41,9 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
         --max-episode-steps 300 --curve 60000,90000,120000 --curve-states 50 --settings none,modal_norm0.1_annealed
     # and on Can-20's (seed 0), 50 states, 35 min per setting on one core:
     OMP_NUM_THREADS=1 python benchmarks/diversity.py Can --demos 20 --max-episode-steps 300 --states 50 \
-        --num-envs 1 --pi0 runs/table1/Can_seed0/seed0/round0/init/policy.pt --settings none
+        --num-envs 1 --pi0 runs/table1/Can_seed0/seed0/round0/init/policy.pt --settings none,modal_norm0.1_annealed
+    # the same π0 executing 8 of each 20 predicted actions (54 min beside a unit), or holding firm gripper commands:
+    #   ... --settings none --n-action-steps 8        ... --settings none --gripper-hysteresis 0.5
     python benchmarks/diversity.py --report     # rebuild the plots and table.txt from summary.json
 """
 
