@@ -191,11 +191,12 @@ def _rollouts(args: argparse.Namespace, exploration: Exploration, store_path: Pa
     trained = checkpoint_metadata(args.policy)
     if trained.get("task") and canonical_task(trained["task"]) != task:
         raise ValueError(f"{args.policy} was trained on {trained['task']}, not {task}")
-    cameras = trained.get("cameras", ())  # an image policy's envs render what it was trained on
-    store = EpisodeStore(store_path, env_args_for(task, cameras, trained.get("image_size", 84))) if store_path else None
+    # an image policy's envs render what it was trained on
+    cameras, image_size = trained.get("cameras", ()), trained.get("image_size", 84)
+    store = EpisodeStore(store_path, env_args_for(task, cameras, image_size)) if store_path else None
     episodes = collect(
         load_policy(args.policy),
-        rollout_env_factory(task, args.max_episode_steps, cameras, trained.get("image_size", 84)),
+        rollout_env_factory(task, args.max_episode_steps, cameras, image_size),
         args.states,
         args.attempts,
         exploration,

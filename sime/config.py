@@ -161,6 +161,14 @@ class ImproveConfig:
             return inter
         return selection.compose(inter, iql_weights(demos, self.iql, horizon=self.horizon, beta=self.beta))
 
+    def evaluation_stores(self) -> dict[str, int]:
+        """The episode stores an evaluated policy's folder gets (``<name>.hdf5``) and how many
+        episodes each holds once complete."""
+        stores = {"eval": self.eval_states * self.eval_attempts}
+        if self.in_sample_eval:
+            stores["eval_in_sample"] = self.collect_states * self.eval_attempts
+        return stores
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON values, as saved in ``config.json``."""
         return json.loads(json.dumps(dataclasses.asdict(self)))

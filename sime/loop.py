@@ -272,11 +272,8 @@ class ImproveRun:
 
     def _arm_played(self, seed: int, arm: str) -> bool:
         """Whether ``arm`` of ``seed`` wrote its last files: the last round's evaluations, all episodes in."""
-        cfg, last = self.config, self.out / f"seed{seed}/round{self.config.rounds}/{arm}"
-        wanted = {"eval.hdf5": cfg.eval_states * cfg.eval_attempts}
-        if cfg.in_sample_eval:
-            wanted["eval_in_sample.hdf5"] = cfg.collect_states * cfg.eval_attempts
-        return all(count_episodes(last / name) == n for name, n in wanted.items())
+        last = self.out / f"seed{seed}/round{self.config.rounds}/{arm}"
+        return all(count_episodes(last / f"{name}.hdf5") == n for name, n in self.config.evaluation_stores().items())
 
     def _replayed(
         self, seed: int, round_: int, name: Path, exploration: Exploration, meta: dict, stop: Callable | None

@@ -248,23 +248,21 @@ def run_status(run: str | Path) -> str:
     def policy(folder: Path) -> str:
         return f"policy {trained_steps(folder / 'policy.pt')}/{cfg.train.iterations} steps"
 
-    def episodes(folder: Path, name: str, states: int, attempts: int) -> str:
-        return f"{name} {count_episodes(folder / f'{name}.hdf5')}/{states * attempts}"
+    def episodes(folder: Path, name: str, total: int) -> str:
+        return f"{name} {count_episodes(folder / f'{name}.hdf5')}/{total}"
 
     for seed in cfg.seeds:
         for r in range(cfg.rounds + 1):
             for arm in ["init"] if r == 0 else cfg.arms:
                 folder = run / f"seed{seed}" / f"round{r}" / arm
-                parts = [policy(folder), episodes(folder, "eval", cfg.eval_states, cfg.eval_attempts)]
-                if cfg.in_sample_eval:
-                    parts.append(episodes(folder, "eval_in_sample", cfg.collect_states, cfg.eval_attempts))
-                lines.append(f"  seed {seed} round {r} {arm:<8} " + ", ".join(parts))
+                evaluations = [episodes(folder, name, n) for name, n in cfg.evaluation_stores().items()]
+                lines.append(f"  seed {seed} round {r} {arm:<8} " + ", ".join([policy(folder), *evaluations]))
             if r < cfg.rounds:
                 for arm in cfg.arms:
                     folder = run / f"seed{seed}" / f"round{r}" / arm
                     lines.append(
                         f"  seed {seed} round {r} {arm:<8} "
-                        + episodes(folder, "collect", cfg.collect_states, cfg.collect_attempts)
+                        + episodes(folder, "collect", cfg.collect_states * cfg.collect_attempts)
                     )
     finished = (run / "results.json").exists() and "summary" in json.loads((run / "results.json").read_text())
     lines.append("  finished: results.json has the summary" if finished else "  not finished: rerun the same command to resume")
