@@ -124,8 +124,8 @@ class Study:
         if self.args.pi0 != OWN:
             return Path(self.args.pi0)
         path = self.work / "pi0.pt"
-        done = trained_steps(path) >= self.config.train.iterations
-        if not done:
+        resumed_from = trained_steps(path)
+        if resumed_from < self.config.train.iterations:
             demos = self.demos()
             config = DiffusionPolicyConfig.for_episodes(demos, **self.config.policy)
             torch.manual_seed(0)
@@ -137,7 +137,8 @@ class Study:
                 path,
                 snapshots=self.args.curve,
             )
-            self.record({"train_seconds": time.perf_counter() - start})
+            # a resumed training's seconds are only its last part's: say from which step
+            self.record({"train_seconds": time.perf_counter() - start, "train_resumed_from_step": resumed_from})
         return path
 
     def rollouts(self, policy_path: Path, name: str, exploration: Exploration, seed: int, states: int, trials: int):
