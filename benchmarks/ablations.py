@@ -29,12 +29,25 @@ after every round, and
     python benchmarks/ablations.py pick-place-wall-v3 rounds5 --seed 0 --save-progress
 
 copies the rounds done so far into ``results/ablations/units/`` for ``--report``.
+
+``unet`` is a whole unit with the paper's U-Net denoiser for all three policies (the MLP's
+Can π0 left outcomes to the attempt, the U-Net's to the state: results/diversity). A U-Net
+policy trains at about 11 steps/s on 2 cores (90 min for 60k steps), so a Can unit is
+about 5 h; ``--pi0`` starts it from the diversity study's π0 (refused unless its training
+config, seed and denoiser are the unit's; the checkpoint does not name its demos, and the
+diversity study's 20 Can demos equal Table I's seed-0 ones), which makes the premise and
+the learning result one π0's, and ``--parallel-arms`` plays and trains the two arms side by side:
+
+    OMP_NUM_THREADS=1 python benchmarks/ablations.py Can unet --seed 0 --parallel-arms \
+        --pi0 runs/diversity/Can_by_state_unet_60k/pi0.pt
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +58,7 @@ from table1 import RUNS as TABLE1_RUNS
 from table1 import per_state, signed, success_per_state, unit_config, wall_clock, with_ci
 
 from sime.config import ImproveConfig
+from sime.diffusion.train import checkpoint_metadata
 from sime.loop import run_improve
 from sime.metrics import bootstrap_means, interval
 from sime.protocol import merge
@@ -73,7 +87,12 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
 # Twice Table I's training for every policy, π0 included: pick-place-wall's success was still
 # rising at 60k steps and its outcomes were more decided by the state at 120k (results/diversity).
-TRAINING = {"train120k": ({"train": {"iterations": 120_000}}, None)}
+# The paper's U-Net denoiser for every policy: on Can its π0 makes outcomes the state's (all or
+# nothing on 0.86 of states over 10 trials, against 0.24 for Table I's MLP; results/diversity).
+TRAINING = {
+    "train120k": ({"train": {"iterations": 120_000}}, None),
+    "unet": ({"policy": {"denoiser": "unet"}}, None),
+}
 VARIANTS = {**SELECTION, **ABLATION, **ROUNDS, **TRAINING}
 BOTH_ARMS = (*ROUNDS, *TRAINING)
 SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
@@ -98,7 +117,7 @@ def shared_paths(seed: int, variant: str, config: ImproveConfig) -> list[str]:
     return ["demos.hdf5", f"{init}/policy.pt", *(f"{init}/{e}" for e in evals)]
 
 
-def run_variant(task: str, seed: int, variant: str) -> Path:
+def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False, pi0: Path | None = None) -> Path:
     if variant in SAME_AS_TABLE1:
         raise SystemExit(f"{variant} is Table I's SIME arm: run benchmarks/table1.py {task} --seed {seed}")
     table1_unit = TABLE1 / "units" / f"{task}_seed{seed}.json"
@@ -114,14 +133,33 @@ def run_variant(task: str, seed: int, variant: str) -> Path:
         print(f"{base} lacks {shared}: the variant rebuilds them (demos, pi0 and its evaluations)")
     else:
         copy_missing(base, run, shared, f"run benchmarks/table1.py {task} --seed {seed} first")
+    if pi0 is not None:
+        adopt_pi0(pi0, run / f"seed{seed}" / "round0" / "init" / "policy.pt", config, seed, variant)
     with wall_clock(run) as sessions:
-        results = run_improve(config, run)
+        results = run_improve(config, run, parallel_arms=parallel_arms)
     unit = {"wall_s": sum(sessions), "finished": True, "results": results}
+    if pi0 is not None:
+        unit["pi0_from"] = str(pi0)
     if rebuilt and variant not in TRAINING:
         unit["pi0_equals_table1"] = same_pi0(results, json.loads(table1_unit.read_text())["results"])
         if not unit["pi0_equals_table1"]:
             print(f"warning: the rebuilt pi0's evaluations differ from {table1_unit}: pairing with Table I is off")
     return write_unit(task, seed, variant, unit)
+
+
+def adopt_pi0(source: Path, target: Path, config: ImproveConfig, seed: int, variant: str) -> None:
+    """Start a training variant from a π0 trained elsewhere (e.g. the diversity study's, whose
+    premise was measured on it), which must have had the variant's demos' training config."""
+    if variant not in TRAINING:
+        raise SystemExit(f"--pi0 is for the training variants {sorted(TRAINING)}, not {variant!r}")
+    trained = checkpoint_metadata(source)
+    # the loop trains seed s's pi0 with training seed s (sime.loop)
+    wanted = {"train": dataclasses.asdict(dataclasses.replace(config.train, seed=seed)), "denoiser": config.policy["denoiser"]}
+    if trained["step"] < config.train.iterations or any(trained[k] != v for k, v in wanted.items()):
+        raise SystemExit(f"{source} was not trained as {variant} trains pi0 ({wanted}); it was: {trained}")
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(source, target)
 
 
 def same_pi0(results: dict[str, Any], table1: dict[str, Any]) -> bool:
@@ -228,21 +266,21 @@ def report() -> None:
     rounds = {task: runs for (task, variant), runs in units.items() if variant in ROUNDS}
     if rounds:
         report_rounds(rounds)
-    training = [training_row(task, runs) for (task, variant), runs in sorted(units.items()) if variant in TRAINING]
+    training = [training_row(task, variant, runs) for (task, variant), runs in sorted(units.items()) if variant in TRAINING]
     if training:
         report_training(training)
 
 
-def training_row(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """All three arms after Table I's training and after twice that, on the same seeds, demos
-    and held-out states, so that every difference is paired."""
+def training_row(task: str, variant: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """All three arms as Table I trains them and as the training variant does, on the same
+    seeds, demos and held-out states, so that every difference is paired."""
     seeds = [int(s) for u in runs for s in u["results"]["seeds"]]
-    sources = {"60k": [table1_unit(task, seed)["results"] for seed in seeds], "120k": [u["results"] for u in runs]}
+    sources = {"table1": [table1_unit(task, seed)["results"] for seed in seeds], variant: [u["results"] for u in runs]}
     keys = [(steps, arm) for steps in sources for arm in ("pi0", "baseline", "sime")]
     grids = [np.stack([per_state(r, arm) for r in sources[steps]]) for steps, arm in keys]
     boot = bootstrap_means(grids)
     col = {key: boot[:, i] for i, key in enumerate(keys)}
-    row: dict[str, Any] = {"task": task, "seeds": seeds, "eval_states": grids[0].shape[1]}
+    row: dict[str, Any] = {"task": task, "variant": variant, "seeds": seeds, "eval_states": grids[0].shape[1]}
     for steps in sources:
         for arm in ("pi0", "baseline", "sime"):
             row[f"{arm}_{steps}"] = float(grids[keys.index((steps, arm))].mean())
@@ -252,27 +290,28 @@ def training_row(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
             arm: [next(iter(r["seeds"].values()))["rounds"][1][arm]["selected"] for r in sources[steps]]
             for arm in ("baseline", "sime")
         }
-    row["pi0_120k_minus_60k_ci"] = list(interval(col[("120k", "pi0")] - col[("60k", "pi0")]))
+    row["pi0_minus_table1_ci"] = list(interval(col[(variant, "pi0")] - col[("table1", "pi0")]))
     return row
 
 
 def report_training(rows: list[dict[str, Any]]) -> None:
     (OUT / "training.json").write_text(json.dumps(rows, indent=2))
     lines = [
-        "training length: every policy trained 60k steps (Table I) or 120k, same seeds, demos and held-out states",
+        "training: every policy as Table I trains it (MLP, 60k steps) or as the variant does (train120k: 120k steps;",
+        "unet: the U-Net denoiser), same seeds, demos and held-out states",
         "(95% bootstrap CI over seeds and states; pairs share states)",
-        f"{'task':<20}{'steps':>6}{'seeds':>6}  {'pi0':>22}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
+        f"{'task':<20}{'training':>10}{'seeds':>6}  {'pi0':>22}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
     ]
     for r in rows:
-        for steps in ("60k", "120k"):
+        for steps in ("table1", r["variant"]):
             cells = [with_ci(r, f"{arm}_{steps}") for arm in ("pi0", "baseline", "sime")]
             diff = signed(r[f"sime_minus_baseline_{steps}_ci"])
             chosen = r[f"selected_{steps}"]
             lines.append(
-                f"{r['task']:<20}{steps:>6}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
+                f"{r['task']:<20}{steps:>10}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
                 f"{chosen['baseline']} / {chosen['sime']}"
             )
-        lines.append(f"{'':<20}pi0 120k - 60k: {signed(r['pi0_120k_minus_60k_ci'])}")
+        lines.append(f"{'':<20}pi0 {r['variant']} - Table I: {signed(r['pi0_minus_table1_ci'])}")
     (OUT / "training.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -354,12 +393,16 @@ if __name__ == "__main__":
     parser.add_argument("variant", nargs="?", help=f"one of {sorted(VARIANTS)}")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--report", action="store_true")
+    parser.add_argument("--parallel-arms", action="store_true", help="after pi0, one process per arm (2 cores)")
+    parser.add_argument(
+        "--pi0", type=Path, help="training variants: start from this trained pi0 (it must have had the unit's demos)"
+    )
     parser.add_argument("--save-progress", action="store_true", help="store an unfinished rounds variant's finished rounds")
     args = parser.parse_args()
     if args.task and args.variant and args.save_progress:
         print(f"wrote {save_progress(args.task, args.seed, args.variant)}", flush=True)
     elif args.task and args.variant:
-        print(f"wrote {run_variant(args.task, args.seed, args.variant)}", flush=True)
+        print(f"wrote {run_variant(args.task, args.seed, args.variant, args.parallel_arms, args.pi0)}", flush=True)
     elif not args.report:
         parser.error("give a task and a variant, or --report")
     report()
