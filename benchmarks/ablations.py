@@ -149,7 +149,8 @@ def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False,
 
 def adopt_pi0(source: Path, target: Path, config: ImproveConfig, seed: int, variant: str) -> None:
     """Start a training variant from a π0 trained elsewhere (e.g. the diversity study's, whose
-    premise was measured on it), which must have had the variant's demos' training config."""
+    premise was measured on it); it must have been trained on the unit's demos, which the
+    checkpoint does not record, with the unit's training config, seed and denoiser, which it does."""
     if variant not in TRAINING:
         raise SystemExit(f"--pi0 is for the training variants {sorted(TRAINING)}, not {variant!r}")
     trained = checkpoint_metadata(source)
