@@ -277,18 +277,18 @@ def training_row(task: str, variant: str, runs: list[dict[str, Any]]) -> dict[st
     seeds, demos and held-out states, so that every difference is paired."""
     seeds = [int(s) for u in runs for s in u["results"]["seeds"]]
     sources = {"table1": [table1_unit(task, seed)["results"] for seed in seeds], variant: [u["results"] for u in runs]}
-    keys = [(steps, arm) for steps in sources for arm in ("pi0", "baseline", "sime")]
-    grids = [np.stack([per_state(r, arm) for r in sources[steps]]) for steps, arm in keys]
+    keys = [(training, arm) for training in sources for arm in ("pi0", "baseline", "sime")]
+    grids = [np.stack([per_state(r, arm) for r in sources[training]]) for training, arm in keys]
     boot = bootstrap_means(grids)
     col = {key: boot[:, i] for i, key in enumerate(keys)}
     row: dict[str, Any] = {"task": task, "variant": variant, "seeds": seeds, "eval_states": grids[0].shape[1]}
-    for steps in sources:
+    for training in sources:
         for arm in ("pi0", "baseline", "sime"):
-            row[f"{arm}_{steps}"] = float(grids[keys.index((steps, arm))].mean())
-            row[f"{arm}_{steps}_ci"] = list(interval(col[(steps, arm)]))
-        row[f"sime_minus_baseline_{steps}_ci"] = list(interval(col[(steps, "sime")] - col[(steps, "baseline")]))
-        row[f"selected_{steps}"] = {
-            arm: [next(iter(r["seeds"].values()))["rounds"][1][arm]["selected"] for r in sources[steps]]
+            row[f"{arm}_{training}"] = float(grids[keys.index((training, arm))].mean())
+            row[f"{arm}_{training}_ci"] = list(interval(col[(training, arm)]))
+        row[f"sime_minus_baseline_{training}_ci"] = list(interval(col[(training, "sime")] - col[(training, "baseline")]))
+        row[f"selected_{training}"] = {
+            arm: [next(iter(r["seeds"].values()))["rounds"][1][arm]["selected"] for r in sources[training]]
             for arm in ("baseline", "sime")
         }
     row["pi0_minus_table1_ci"] = list(interval(col[(variant, "pi0")] - col[("table1", "pi0")]))
@@ -304,12 +304,12 @@ def report_training(rows: list[dict[str, Any]]) -> None:
         f"{'task':<20}{'training':>10}{'seeds':>6}  {'pi0':>22}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
     ]
     for r in rows:
-        for steps in ("table1", r["variant"]):
-            cells = [with_ci(r, f"{arm}_{steps}") for arm in ("pi0", "baseline", "sime")]
-            diff = signed(r[f"sime_minus_baseline_{steps}_ci"])
-            chosen = r[f"selected_{steps}"]
+        for training in ("table1", r["variant"]):
+            cells = [with_ci(r, f"{arm}_{training}") for arm in ("pi0", "baseline", "sime")]
+            diff = signed(r[f"sime_minus_baseline_{training}_ci"])
+            chosen = r[f"selected_{training}"]
             lines.append(
-                f"{r['task']:<20}{steps:>10}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
+                f"{r['task']:<20}{training:>10}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
                 f"{chosen['baseline']} / {chosen['sime']}"
             )
         lines.append(f"{'':<20}pi0 {r['variant']} - Table I: {signed(r['pi0_minus_table1_ci'])}")
