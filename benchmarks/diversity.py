@@ -44,7 +44,7 @@ strategies, denoiser, training steps and setting) and ``results/diversity/<run>.
         --num-envs 1 --pi0 runs/table1/Can_seed0/seed0/round0/init/policy.pt --settings none,modal_norm0.1_annealed
     # pick-place-wall with the default U-Net denoiser, 50 states (90 min of training, 17 min per setting):
     OMP_NUM_THREADS=2 python benchmarks/diversity.py pick-place-wall-v3 --states 50 --max-episode-steps 300 \
-        --curve 20000,40000,60000 --curve-states 50 --settings none,modal_norm0.1_annealed,ddim --num-envs 2
+        --curve 20000,40000,60000 --curve-states 50 --settings none,modal_norm0.1_annealed,ddim,modal_norm0.3_annealed --num-envs 2
     # the same π0 executing 8 of each 20 predicted actions (54 min beside a unit), or holding firm gripper commands:
     #   ... --settings none --n-action-steps 8        ... --settings none --gripper-hysteresis 0.5
     python benchmarks/diversity.py --report     # rebuild the plots and table.txt from summary.json
