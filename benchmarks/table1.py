@@ -16,6 +16,7 @@ evaluation states only, not training noise: compare π0 across seeds for that.
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0   # one unit
     OMP_NUM_THREADS=1 python benchmarks/table1.py Can --seed 1 --parallel-arms  # its arms on 2 cores
+    OMP_NUM_THREADS=2 python benchmarks/table1.py Can --seed 0 --denoiser unet --parallel-arms
     python benchmarks/table1.py --report
 """
 
@@ -62,14 +63,21 @@ PAPER_GAP = 0.123 - 0.056
 
 # Where every unit departs from the paper protocol, and why:
 COMMON: dict[str, Any] = {
-    # the MLP denoiser trains a 60k-step policy in ~25 min on one core; the U-Net takes hours
-    "policy": {"denoiser": "mlp"},
     "train": {"iterations": 60_000},
     # sigma 0.01 in raw units collapses success on our normalized-input policies (Lift 0.94 -> 0.42,
     # results/diversity); sigma 0.1 on normalized inputs is the setting that diversified outcomes there
     "exploration": {"kind": "modal", "noise_scale": 0.1, "noise_units": "normalized", "schedule": "annealed"},
     # a state with 3 of 5 successes can never be selected at theta = 0.5: its last attempts are skipped
     "early_stop": True,
+}
+# The denoiser of a unit, and what it changes. The MLP trains a 60k-step policy in ~25 min on one
+# core. The U-Net is the denoiser whose pi0 shows the paper's premise on Can (results/diversity:
+# all-or-nothing 0.86 without exploration, 0.30 with SIME), but a 60k-step U-Net takes ~85 min on
+# both cores, so its arms fine-tune pi0 for 20k steps instead of retraining 60k from scratch
+# (the paper's text says fine-tune; the released code retrains from scratch).
+DENOISERS: dict[str, dict[str, Any]] = {
+    "mlp": {"policy": {"denoiser": "mlp"}},
+    "unet": {"policy": {"denoiser": "unet"}, "finetune": True, "finetune_iterations": 20_000},
 }
 # Episode limits: long enough for the scripted experts' demos (results/strategies.json), shorter
 # than the paper's 400/500 because failing episodes dominate rollout time.
@@ -90,11 +98,16 @@ TASKS: dict[str, dict[str, Any]] = {
 }
 
 
-def unit_config(task: str, seed: int) -> ImproveConfig:
-    """The config of the (task, seed) unit."""
+def unit_config(task: str, seed: int, denoiser: str = "mlp") -> ImproveConfig:
+    """The config of the (task, seed) unit with ``denoiser``."""
     if task not in TASKS:
         raise SystemExit(f"unknown task {task!r}; Table I runs {sorted(TASKS)}")
-    return paper_config(task, {**COMMON, **TASKS[task], "seeds": [seed]})
+    return paper_config(task, {**COMMON, **DENOISERS[denoiser], **TASKS[task], "seeds": [seed]})
+
+
+def unit_name(task: str, seed: int, denoiser: str = "mlp") -> str:
+    """The unit's run folder and results file name; MLP units, the table's main rows, keep the bare task."""
+    return f"{task}_seed{seed}" if denoiser == "mlp" else f"{task}-{denoiser}_seed{seed}"
 
 
 @contextmanager
@@ -120,14 +133,14 @@ def wall_clock(run: Path) -> Iterator[list[float]]:
         mark.unlink()
 
 
-def run_unit(task: str, seed: int, parallel_arms: bool = False) -> Path:
+def run_unit(task: str, seed: int, parallel_arms: bool = False, denoiser: str = "mlp") -> Path:
     """Run (or resume) one unit; on success write its results and total wall time.
     ``parallel_arms`` plays the baseline and SIME arms in a process each (same results)."""
-    run = RUNS / f"{task}_seed{seed}"
+    run = RUNS / unit_name(task, seed, denoiser)
     run.mkdir(parents=True, exist_ok=True)
     with wall_clock(run) as sessions:
-        results = run_improve(unit_config(task, seed), run, parallel_arms=parallel_arms)
-    out = OUT / "units" / f"{task}_seed{seed}.json"
+        results = run_improve(unit_config(task, seed, denoiser), run, parallel_arms=parallel_arms)
+    out = OUT / "units" / f"{unit_name(task, seed, denoiser)}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
     if task in MetaWorldWallExpert.STRATEGIES:  # the routes need the run folder's episodes
@@ -407,10 +420,11 @@ if __name__ == "__main__":
     parser.add_argument("task", nargs="?", help=f"one of {sorted(TASKS)}")
     parser.add_argument("--seed", type=int, default=0, help="training seed of the unit")
     parser.add_argument("--parallel-arms", action="store_true", help="after pi0, one process per arm (2 cores)")
+    parser.add_argument("--denoiser", choices=sorted(DENOISERS), default="mlp", help="the unit's denoiser (see DENOISERS)")
     parser.add_argument("--report", action="store_true", help="only gather the finished units")
     args = parser.parse_args()
     if args.task:
-        print(f"wrote {run_unit(args.task, args.seed, args.parallel_arms)}", flush=True)
+        print(f"wrote {run_unit(args.task, args.seed, args.parallel_arms, args.denoiser)}", flush=True)
     if args.task or args.report:
         print(report())
     else:

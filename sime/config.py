@@ -69,6 +69,8 @@ class ImproveConfig:
         exploration: how the SIME arm explores while collecting.
         baseline: how the baseline arm explores while collecting.
         finetune: start π_{r+1} from π_r's weights instead of from scratch.
+        finetune_iterations: with ``finetune``, the steps of each π_{r+1} (π0 still trains
+            ``train.iterations``); null: ``train.iterations``.
         train: optimization settings of every policy.
         policy: DiffusionPolicyConfig overrides, e.g. {"denoiser": "mlp", "horizon": 20}.
         max_episode_steps: episode limit; null: the task's own.
@@ -102,6 +104,7 @@ class ImproveConfig:
     exploration: Exploration = dataclasses.field(default_factory=lambda: Exploration("modal"))
     baseline: Exploration = dataclasses.field(default_factory=Exploration)
     finetune: bool = False
+    finetune_iterations: int | None = None
     train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(iterations=1000, lr=1e-3))
     policy: dict[str, Any] = dataclasses.field(default_factory=dict)
     max_episode_steps: int | None = None
@@ -145,6 +148,8 @@ class ImproveConfig:
             )
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be positive, got {self.max_episode_steps!r}")
+        if self.finetune_iterations is not None and (not self.finetune or self.finetune_iterations < 1):
+            raise ValueError(f"finetune_iterations needs finetune and a positive count, got {self.finetune_iterations!r}")
         self.policy = check_overrides(DiffusionPolicyConfig, self.policy, "policy", exclude=DATA_FIELDS)
 
     @property
@@ -160,6 +165,12 @@ class ImproveConfig:
         if self.intra == "none":
             return inter
         return selection.compose(inter, iql_weights(demos, self.iql, horizon=self.horizon, beta=self.beta))
+
+    def iterations(self, round_: int) -> int:
+        """Training steps of round ``round_``'s policy (π0: round 0)."""
+        if round_ > 0 and self.finetune_iterations is not None:
+            return self.finetune_iterations
+        return self.train.iterations
 
     def evaluation_stores(self) -> dict[str, int]:
         """The episode stores an evaluated policy's folder gets (``<name>.hdf5``) and how many

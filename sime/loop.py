@@ -131,7 +131,8 @@ class ImproveRun:
     def policy(self, seed: int, round_: int, arm: str, data: Sequence[Episode], init: Path | None) -> Path:
         """Train (or resume, or reuse) the policy of (seed, round, arm) on ``data``."""
         path = self.out / f"seed{seed}" / f"round{round_}" / arm / "policy.pt"
-        if trained_steps(path) >= self.config.train.iterations:
+        iterations = self.config.iterations(round_)
+        if trained_steps(path) >= iterations:
             return path
         config = DiffusionPolicyConfig.for_episodes(data, **self.config.policy)
         dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys)
@@ -142,7 +143,7 @@ class ImproveRun:
         train(
             policy,
             dataset,
-            dataclasses.replace(self.config.train, seed=seed),
+            dataclasses.replace(self.config.train, seed=seed, iterations=iterations),
             path,
             progress=self.progress,
             metadata={"task": self.config.task, **camera_metadata(data, config)},
@@ -251,8 +252,9 @@ class ImproveRun:
         """Play every arm's rounds of ``seed`` in its own process; raise if one fails."""
         self.close()  # the arm processes make their own workers
         spawn = multiprocessing.get_context("spawn")  # torch is not fork-safe once it has threads
-        args = (self.config, self.out, self._given_env_fn, self.progress, self.backend, self.address, os.getpid(), seed)
         arms = [arm for arm in self.config.arms if not self._arm_played(seed, arm)]  # a resume skips finished arms
+        threads = max(1, torch.get_num_threads() // max(len(arms), 1))  # the arms share the driver's cores
+        args = (self.config, self.out, self._given_env_fn, self.progress, self.backend, self.address, os.getpid(), seed, threads)
         procs = {arm: spawn.Process(target=_play_arm, args=(*args, arm), name=f"sime-{arm}") for arm in arms}
         try:
             for proc in procs.values():
@@ -334,10 +336,12 @@ def _play_arm(
     address: str | None,
     driver: int,
     seed: int,
+    threads: int,
     arm: str,
 ) -> None:
     """An arm process: play ``arm``'s rounds of ``seed`` into ``out``, after π0 (:meth:`ImproveRun._play_arms_apart`)."""
     threading.Thread(target=_exit_with_parent, args=(driver,), daemon=True).start()
+    torch.set_num_threads(threads)
     run = ImproveRun(config, out, env_fn, progress, backend, address)
     try:
         demos = run.demos()

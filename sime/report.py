@@ -245,8 +245,8 @@ def run_status(run: str | Path) -> str:
         f"  demos.hdf5: {count_episodes(run / 'demos.hdf5')} of {cfg.demos} demonstrations",
     ]
 
-    def policy(folder: Path) -> str:
-        return f"policy {trained_steps(folder / 'policy.pt')}/{cfg.train.iterations} steps"
+    def policy(folder: Path, round_: int) -> str:
+        return f"policy {trained_steps(folder / 'policy.pt')}/{cfg.iterations(round_)} steps"
 
     def episodes(folder: Path, name: str, total: int) -> str:
         return f"{name} {count_episodes(folder / f'{name}.hdf5')}/{total}"
@@ -256,7 +256,7 @@ def run_status(run: str | Path) -> str:
             for arm in ["init"] if r == 0 else cfg.arms:
                 folder = run / f"seed{seed}" / f"round{r}" / arm
                 evaluations = [episodes(folder, name, n) for name, n in cfg.evaluation_stores().items()]
-                lines.append(f"  seed {seed} round {r} {arm:<8} " + ", ".join([policy(folder), *evaluations]))
+                lines.append(f"  seed {seed} round {r} {arm:<8} " + ", ".join([policy(folder, r), *evaluations]))
             if r < cfg.rounds:
                 for arm in cfg.arms:
                     folder = run / f"seed{seed}" / f"round{r}" / arm
