@@ -28,6 +28,8 @@ BAD = [
     ('{"train": {"betas": [0.9]}}', "train.betas must be a list of 2 values"),
     ('{"task": "Reach-v3"}', "did you mean 'reach-v3'"),
     ("{bad", "--set is not valid JSON"),
+    ('{"finetune_iterations": 500}', "finetune_iterations needs finetune and a positive count, got 500"),
+    ('{"finetune": true, "finetune_iterations": 0}', "finetune_iterations needs finetune and a positive count, got 0"),
 ]
 
 

@@ -17,6 +17,7 @@ pytest.importorskip("metaworld")
 
 from sime import ExplorationSampler  # noqa: E402
 from sime.config import ImproveConfig  # noqa: E402
+from sime.diffusion.train import trained_steps  # noqa: E402
 from sime.envs import make_env  # noqa: E402
 from sime.envs.demos import task_from_env_args  # noqa: E402
 from sime.loop import ImproveRun, run_improve  # noqa: E402
@@ -193,7 +194,9 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         (ablation / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(tmp_path / name, ablation / name)
     pi0_stamp = (ablation / "seed0/round0/init/policy.pt").stat().st_mtime
-    one_arm = dataclasses.replace(cfg, arms=("sime",), exploration=Exploration("modal", 0.1, "constant"), rounds=2)
+    one_arm = dataclasses.replace(
+        cfg, arms=("sime",), exploration=Exploration("modal", 0.1, "constant"), rounds=2, finetune=True, finetune_iterations=8
+    )
     # Killed while training round 2's policy: results.json keeps the rounds already finished.
     train_policy = ImproveRun.policy
 
@@ -218,6 +221,9 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert entries[2]["sime"]["training_episodes"] == entries[1]["sime"]["training_episodes"] + entries[2]["sime"]["selected"]
     assert ablated["summary"]["table"][0] == results["summary"]["table"][0]
     assert (ablation / "seed0/round0/init/policy.pt").stat().st_mtime == pi0_stamp
+    # Fine-tuned rounds train their own step count from the policy before them; π0 keeps its own.
+    steps = [trained_steps(ablation / f"seed0/round{r}/{arm}/policy.pt") for r, arm in ((0, "init"), (1, "sime"), (2, "sime"))]
+    assert steps == [TINY_TRAIN["iterations"], 8, 8]
     assert not (ablation / "seed0/round0/baseline").exists()
     assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
 
