@@ -10,7 +10,13 @@ setting. Per setting it records the histogram of successes per state, the all-or
 share (0 or TRIALS successes), the never-solved share, the mean success, and the intra-class
 correlation of outcomes within a state (ICC(1) of the one-way ANOVA: 1 = the state decides
 the outcome, 0 = attempts are coin flips). ``--curve`` first evaluates snapshots of the one
-training run at several step counts, to show where success stops rising.
+training run at several step counts, to show where success stops rising. On a Meta-World
+wall task each record also says which way round the wall the attempts went (``routes``:
+shares, success per route, states whose attempts took two routes or more, and ``novel``,
+attempts on a route the noise-free setting never took from that state: whether the noise
+switched modes) and success per state region (``by_region``: the side that the by-state
+demos take there, so a region with few demos shows as such). Rerunning a finished study's
+command reads its stores back and rewrites these fields without simulating.
 
 Results accumulate in ``results/diversity/summary.json`` (one record per task, demo
 strategies, denoiser, training steps and setting) and ``results/diversity/<run>.json``, where
@@ -60,6 +66,7 @@ import time
 import typing
 from pathlib import Path
 
+import modes
 import numpy as np
 import torch
 
@@ -68,6 +75,7 @@ from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset
 from sime.diffusion.train import checkpoint_metadata, snapshot_path, trained_steps
 from sime.envs import rollout_env_factory
 from sime.envs.demos import env_args_for, write_demos
+from sime.envs.experts import MetaWorldWallExpert
 from sime.loop import EVAL_SEED, collection_seed
 from sime.metrics import outcome_matrix, outcome_stats
 from sime.protocol import paper_config
@@ -165,7 +173,7 @@ class Study:
         store.consolidate()
         # a rerun that only reads a finished store back measures nothing: keep the first run's time
         seconds = time.perf_counter() - start if len(episodes) > stored else None
-        return outcome_matrix(episodes, states, trials), seconds
+        return outcome_matrix(episodes, states, trials), seconds, episodes
 
     def load(self, policy_path: Path) -> DiffusionPolicy:
         """The policy, executing ``--n-action-steps`` of each predicted chunk if given."""
@@ -180,7 +188,7 @@ class Study:
             path = snapshot_path(policy_path, step)
             if not path.exists():
                 continue
-            outcomes, seconds = self.rollouts(
+            outcomes, seconds, _ = self.rollouts(
                 path, f"curve_step{step}", Exploration(), CURVE_SEED, self.args.curve_states, self.args.curve_trials
             )
             rows.append(
@@ -201,7 +209,7 @@ class Study:
             self.curve(policy_path)
         settings = exploration_settings()
         for name in self.args.settings:
-            outcomes, seconds = self.rollouts(
+            outcomes, seconds, episodes = self.rollouts(
                 policy_path, name + self.suffix, settings[name], COLLECTION_SEED, self.args.states, self.args.trials
             )
             record = {
@@ -220,6 +228,8 @@ class Study:
                 "train_steps": self.config.train.iterations,
                 "pi0": self.args.pi0,
             }
+            if self.args.task in MetaWorldWallExpert.STRATEGIES:
+                record.update(self.modes(episodes, outcomes, name))
             add_summary(record)
             print(json.dumps({k: v for k, v in record.items() if k != "exploration"}), flush=True)
         if self.envs is not None:
@@ -227,6 +237,27 @@ class Study:
         if self.args.settings:
             plot(self.args.task, self.args.demo_strategies, self.args.denoiser, self.config.train.iterations, self.args.pi0)
         write_table()
+
+    def modes(self, episodes: list, outcomes: np.ndarray, setting: str) -> dict:
+        """On a wall task: which way round the wall each attempt went (``benchmarks/modes.py``;
+        ``novel`` against the routes that the noise-free setting took from the same state) and
+        success per state region, the side that the by-state demos take there."""
+        routes = modes.routes_of(episodes)
+        none = self.work / f"none{self.suffix}.hdf5"
+        reference = None
+        if setting != "none" and none.exists():
+            noise_free = read_hdf5(none)
+            reference = modes.routes_by_state(noise_free, modes.routes_of(noise_free))
+        regions = region_of_states(self.args.task, episodes)
+        by_region = {}
+        for region in sorted(set(regions.values())):
+            rows = outcomes[[i for i, r in sorted(regions.items()) if r == region]]
+            by_region[region] = {
+                "states": len(rows),
+                "success_rate": float(rows.mean()),
+                "never_solved": float((rows.sum(1) == 0).mean()),
+            }
+        return {"routes": modes.arm_summary(episodes, routes, reference), "by_region": by_region}
 
     def record(self, fields: dict) -> None:
         path = OUT / f"{self.name}.json"
@@ -238,6 +269,13 @@ class Study:
 
 RUN_KEY = ("task", "demo_strategies", "denoiser", "train_steps", "pi0")
 OWN = "own"  # π0 trained by this study, not given with --pi0
+
+
+def region_of_states(task: str, episodes: list) -> dict[int, str]:
+    """Each initial state's by-state strategy (:meth:`MetaWorldWallExpert.strategy_for`), read
+    from the first observation of one of its attempts, by state index (the rows of
+    :func:`~sime.metrics.outcome_matrix`)."""
+    return {ep.initial_state_id: MetaWorldWallExpert.strategy_for(task, ep.observations["obs"][0]) for ep in episodes}
 
 
 def run_key(record: dict) -> tuple:
@@ -315,7 +353,8 @@ def write_table() -> str:
     lines = [
         "paper (Can-20, 10 trials): all-or-nothing 0.91 without exploration, 0.44 with SIME",
         f"{'task':<19} {'demos':<9} {'π0':<9} {'setting':<24} {'states':>6} {'SR':>6} {'all/none':>8} {'if indep.':>9} "
-        f"{'never':>6} {'ICC':>6}",
+        f"{'never':>6} {'ICC':>6}  wall tasks: routes over/left/right, states with 2+ routes, attempts on a route",
+        f"{'':>115}the noise-free setting never took from that state (its success)",
     ]
     given = {r["pi0"] for r in rows if run_key(r)[-1] != OWN}
     for r in rows:
@@ -323,12 +362,22 @@ def write_table() -> str:
         lines.append(
             f"{r['task']:<19} {r['demo_strategies']:<9} {pi0:<9} {r['setting']:<24} {r['states']:>3}x{r['trials']:<2} "
             f"{r['success_rate']:>6.3f} {r['all_or_nothing']:>8.3f} {r['all_or_nothing_if_independent']:>9.3f} "
-            f"{r['never_solved']:>6.3f} {r['icc']:>6.3f}"
+            f"{r['never_solved']:>6.3f} {r['icc']:>6.3f}" + route_cells(r)
         )
     lines += [f"* π0 given with --pi0: {path}" for path in sorted(given)]
     text = "\n".join(lines) + "\n"
     (OUT / "table.txt").write_text(text)
     return text
+
+
+def route_cells(record: dict) -> str:
+    """The route columns of a wall task's table line (:meth:`Study.modes`); empty elsewhere."""
+    if "routes" not in record:
+        return ""
+    r = record["routes"]
+    routes = "/".join(f"{r['routes'].get(q, 0):.2f}" for q in ("over", "left", "right"))
+    novel = f"  novel {r['novel']:.3f} ({modes.fmt(r['novel_success'])})" if "novel" in r else ""
+    return f"  {routes}  multi {r['multi_route_states']:.2f}{novel}"
 
 
 def report() -> None:

@@ -188,6 +188,8 @@ def test_demo_sets_take_strategies_in_turn_or_from_the_state():
         x = demo.observations["obs"][0, 4]  # the puck's x decides, except within 5 mm of a boundary
         expected = "left" if x < -0.022 else "right" if x > 0.022 else "over" if abs(x) < 0.012 else demo.metadata["strategy"]
         assert demo.metadata["strategy"] == expected, (x, demo.metadata["strategy"])
+        if abs(abs(x) - MetaWorldWallExpert.THIRD) > MetaWorldWallExpert.BAND:  # the state's own side, read back
+            assert MetaWorldWallExpert.strategy_for("pick-place-wall-v3", demo.observations["obs"][0]) == expected
     assert len({d.metadata["strategy"] for d in demos}) > 1
     with pytest.raises(ValueError, match="'random'"):
         collect_demos("pick-place-wall-v3", 1, strategies="random")
@@ -211,6 +213,8 @@ def test_push_wall_demos_go_round_the_end_the_puck_lies_nearer_and_keep_it_low()
         x = demo.observations["obs"][0, 4]
         expected = "left" if x < -0.005 else "right" if x > 0.005 else demo.metadata["strategy"]
         assert demo.metadata["strategy"] == expected, (x, demo.metadata["strategy"])
+        if abs(abs(x) - MetaWorldWallExpert.THIRD) > MetaWorldWallExpert.BAND:  # the state's own side, read back
+            assert MetaWorldWallExpert.strategy_for("pick-place-wall-v3", demo.observations["obs"][0]) == expected
         puck = demo.observations["obs"][:, 4:7]
         # past the wall's end it is on (x in [-0.02, 0.22]), and never lifted over its 0.12 m
         assert (puck[:, 0].min() < -0.06) if expected == "left" else (puck[:, 0].max() > 0.26)

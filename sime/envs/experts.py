@@ -332,9 +332,15 @@ class MetaWorldWallExpert:
         self.fixed_strategy = _check_strategy(self, strategy)
 
     def choose(self, env: Any, rng: np.random.Generator) -> str:
-        obs = env._mw._get_obs()
-        x = (obs[-3] if self.task == "reach-wall-v3" else obs[4]) + rng.uniform(-self.BAND, self.BAND)
-        middle = 0.0 if "over" not in self.strategies else self.THIRD
+        return self.strategy_for(self.task, env._mw._get_obs(), rng.uniform(-self.BAND, self.BAND))
+
+    @classmethod
+    def strategy_for(cls, task: str, obs: np.ndarray, jitter: float = 0.0) -> str:
+        """The ``by_state`` strategy of the state whose Meta-World observation is ``obs``, its
+        deciding x moved by ``jitter`` (the demonstrator draws it within ``BAND``; 0 names the
+        state's own side, which is how a rollout's first observation says what the demos did there)."""
+        x = (obs[-3] if task == "reach-wall-v3" else obs[4]) + jitter
+        middle = 0.0 if "over" not in cls.STRATEGIES[task] else cls.THIRD
         return "left" if x < -middle else "right" if x > middle else "over"
 
     def reset(self, env: Any, rng: np.random.Generator) -> None:
