@@ -14,8 +14,9 @@ training run at several step counts, to show where success stops rising. On a Me
 wall task each record also says which way round the wall the attempts went (``routes``:
 shares, success per route, states whose attempts took two routes or more, and ``novel``,
 attempts on a route the noise-free setting never took from that state: whether the noise
-switched modes) and success per state region (``by_region``: the side that the by-state
-demos take there, so a region with few demos shows as such). Rerunning a finished study's
+switched modes) and success and routes per state region (``by_region``: the side that the by-state
+demos take there, so a region with few demos, or a policy that takes another region's
+route, shows as such). Rerunning a finished study's
 command reads its stores back and rewrites these fields without simulating.
 
 Results accumulate in ``results/diversity/summary.json`` (one record per task, demo
@@ -252,10 +253,14 @@ class Study:
         by_region = {}
         for region in sorted(set(regions.values())):
             rows = outcomes[[i for i, r in sorted(regions.items()) if r == region]]
+            inside = [i for i, ep in enumerate(episodes) if regions[ep.initial_state_id] == region]
+            routed = modes.arm_summary([episodes[i] for i in inside], [routes[i] for i in inside])
             by_region[region] = {
                 "states": len(rows),
                 "success_rate": float(rows.mean()),
                 "never_solved": float((rows.sum(1) == 0).mean()),
+                "routes": routed["routes"],
+                "success_by_route": routed["success_by_route"],
             }
         return {"routes": modes.arm_summary(episodes, routes, reference), "by_region": by_region}
 
