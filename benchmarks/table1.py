@@ -167,6 +167,8 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     boot = bootstrap_means(grids)
     record: dict[str, Any] = {
         "task": task,
+        "denoiser": cfg["policy"].get("denoiser", "unet"),
+        "finetune_steps": cfg.get("finetune_iterations") if cfg.get("finetune") else None,
         "demos": cfg["demos"],
         "seeds": [int(s) for u in units for s in u["results"]["seeds"]],
         "eval_states": cfg["eval_states"],
@@ -287,19 +289,30 @@ def seed_control(grids: list[np.ndarray]) -> dict[str, Any]:
 def report() -> str:
     """Gather every finished unit into summary.json, average.json, table.txt and the plot;
     return the table's text."""
-    by_task: dict[str, list[dict[str, Any]]] = {}
+    by_row: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for path in sorted((OUT / "units").glob("*.json")):
         unit = json.loads(path.read_text())
-        by_task.setdefault(unit["results"]["config"]["task"], []).append(unit)
-    grids = [arm_grids(units) for units in by_task.values()]
-    records = [task_record(task, units, g) for (task, units), g in zip(by_task.items(), grids)]
+        cfg = unit["results"]["config"]
+        by_row.setdefault((cfg["task"], cfg["policy"].get("denoiser", "unet")), []).append(unit)
+    grids = [arm_grids(units) for units in by_row.values()]
+    records = [task_record(task, units, g) for ((task, _), units), g in zip(by_row.items(), grids)]
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
-    average = average_increment(records, grids)
+    # the paper's average increment is over one protocol's tasks: the MLP rows, the table's main ones
+    main = [i for i, r in enumerate(records) if r["denoiser"] == "mlp"]
+    average = average_increment([records[i] for i in main], [grids[i] for i in main])
     (OUT / "average.json").write_text(json.dumps(average, indent=2))
     text = table_text(records, average)
     (OUT / "table.txt").write_text(text + "\n")
     plot(records)
     return text
+
+
+def row_label(record: dict[str, Any]) -> str:
+    """A record's name in the table: its task, and its denoiser where that is not the MLP."""
+    if record["denoiser"] == "mlp":
+        return record["task"]
+    tuned = f", ft {record['finetune_steps'] // 1000}k" if record["finetune_steps"] else ""
+    return f"{record['task']} {record['denoiser']}{tuned}"
 
 
 def with_ci(row: dict[str, Any], key: str) -> str:
@@ -327,7 +340,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         diff = signed(r["sime_minus_baseline_ci"])
         paper = "/".join(f"{v:.3f}" for v in PAPER[r["task"]]) if r["task"] in PAPER else "-"
         lines.append(
-            f"{r['task']:<20}{len(r['seeds']):>6}{r['eval_states']:>5}x{r['eval_attempts']:<3}  "
+            f"{row_label(r):<20}{len(r['seeds']):>6}{r['eval_states']:>5}x{r['eval_attempts']:<3}  "
             f"{cells[0]:>20}  {cells[1]:>27}  {cells[2]:>27}  {diff:>16}  {paper}"
         )
     for task, paper in PAPER.items():
@@ -335,7 +348,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             lines.append(f"{task:<20}not run: {NOT_RUN[task]} (paper pi0/base/SIME {'/'.join(f'{v:.3f}' for v in paper)})")
     cell = {k: "[{:+.1f}%,{:+.1f}%]".format(*(100 * v for v in average[f"{k}_ci"])) for k in ("baseline_gain", "sime_gain")}
     lines.append(
-        f"average increment over {len(average['tasks'])} task(s): baseline {average['baseline_gain'] * 100:+.1f}% "
+        f"average increment over the {len(average['tasks'])} MLP task(s): baseline {average['baseline_gain'] * 100:+.1f}% "
         f"{cell['baseline_gain']}, SIME {average['sime_gain'] * 100:+.1f}% {cell['sime_gain']}, SIME - baseline "
         "[{:+.1f},{:+.1f}] points (paper, 5 tasks: +5.6%, +12.3%)".format(
             *(100 * v for v in average["sime_minus_baseline_gain_ci"])
@@ -345,22 +358,22 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         lines.append(
             f"spread of a unit's (SIME - baseline) / pi0 around its task's mean: sd {average['unit_rel_diff_sd'] * 100:.1f} "
             f"points, so seeing the paper's gap of {average['paper_gap'] * 100:.1f} points at 5%/80% power takes about "
-            f"{average['units_for_paper_gap']} units (task x seed); {sum(len(r['seeds']) for r in records)} have run"
+            f"{average['units_for_paper_gap']} units (task x seed); {sum(len(r['seeds']) for r in records if r['denoiser'] == 'mlp')} have run"
         )
     for r in records:
         in_sample = "/".join(f"{r['in_sample'][a]:.3f}" for a in ARMS) if r["in_sample"] else "not measured"
         lines.append(
-            f"{r['task']}: pi0 per seed {' '.join(f'{v:.3f}' for v in r['pi0_per_seed'])}; in-sample pi0/base/SIME "
+            f"{row_label(r)}: pi0 per seed {' '.join(f'{v:.3f}' for v in r['pi0_per_seed'])}; in-sample pi0/base/SIME "
             f"{in_sample}; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
-        lines.append(difficulty_line(r["task"], r["by_pi0_difficulty"]))
+        lines.append(difficulty_line(row_label(r), r["by_pi0_difficulty"]))
         if r["by_pi0_difficulty_in_sample"]:
-            lines.append(difficulty_line(f"{r['task']} in-sample", r["by_pi0_difficulty_in_sample"]))
+            lines.append(difficulty_line(f"{row_label(r)} in-sample", r["by_pi0_difficulty_in_sample"]))
         if r["control_abs_diff"]:
             gains = {arm: " ".join(f"{g:+.3f}" for g in r["per_seed_gain"][arm]) for arm in ("baseline", "sime")}
             lines.append(
-                f"{r['task']}: demos-alone control (pi0 of one seed against another's): |diff| "
+                f"{row_label(r)}: demos-alone control (pi0 of one seed against another's): |diff| "
                 f"{' '.join(f'{d:.3f}' for d in r['control_abs_diff'])} ({r['control_rel_diff'] * 100:.1f}% of pi0); "
                 f"per-seed gains over pi0: baseline {gains['baseline']}, SIME {gains['sime']}"
             )
@@ -405,7 +418,7 @@ def plot(records: list[dict[str, Any]]) -> None:
             ax.errorbar(x, r[arm], [[r[arm] - low], [high - r[arm]]], color="black", capsize=3)
             if r["task"] in PAPER:
                 ax.plot(x, PAPER[r["task"]][i], "k_", markersize=14, label="paper" if (t, i) == (0, 0) else None)
-    ax.set_xticks(range(len(records)), [f"{r['task']}\n{len(r['seeds'])} seed(s)" for r in records])
+    ax.set_xticks(range(len(records)), [f"{row_label(r)}\n{len(r['seeds'])} seed(s)" for r in records], fontsize=7)
     ax.set_ylabel("held-out success")
     ax.set_ylim(0, 1.02)
     ax.set_title("Table I at CPU scale (95% bootstrap CI)")
