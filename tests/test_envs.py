@@ -213,8 +213,8 @@ def test_push_wall_demos_go_round_the_end_the_puck_lies_nearer_and_keep_it_low()
         x = demo.observations["obs"][0, 4]
         expected = "left" if x < -0.005 else "right" if x > 0.005 else demo.metadata["strategy"]
         assert demo.metadata["strategy"] == expected, (x, demo.metadata["strategy"])
-        if abs(abs(x) - MetaWorldWallExpert.THIRD) > MetaWorldWallExpert.BAND:  # the state's own side, read back
-            assert MetaWorldWallExpert.strategy_for("pick-place-wall-v3", demo.observations["obs"][0]) == expected
+        if abs(x) > MetaWorldWallExpert.BAND:  # the state's own side, read back
+            assert MetaWorldWallExpert.strategy_for("push-wall-v3", demo.observations["obs"][0]) == expected
         puck = demo.observations["obs"][:, 4:7]
         # past the wall's end it is on (x in [-0.02, 0.22]), and never lifted over its 0.12 m
         assert (puck[:, 0].min() < -0.06) if expected == "left" else (puck[:, 0].max() > 0.26)
