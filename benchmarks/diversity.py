@@ -125,6 +125,7 @@ class Study:
         self.suffix = f"+hold{args.gripper_hysteresis:g}" if args.gripper_hysteresis else ""
         self.suffix += f"+exec{args.n_action_steps}" if args.n_action_steps else ""
         self.envs = None
+        self._noise_free: dict[int, set[str]] | None = None
 
     def demos(self):
         path = self.work / "demos.hdf5"
@@ -244,11 +245,7 @@ class Study:
         ``novel`` against the routes that the noise-free setting took from the same state) and
         success per state region, the side that the by-state demos take there."""
         routes = modes.routes_of(episodes)
-        none = self.work / f"none{self.suffix}.hdf5"
-        reference = None
-        if setting != "none" and none.exists():
-            noise_free = read_hdf5(none)
-            reference = modes.routes_by_state(noise_free, modes.routes_of(noise_free))
+        reference = self.noise_free_routes() if setting != "none" else None
         regions = region_of_states(self.args.task, episodes)
         by_region = {}
         for region in sorted(set(regions.values())):
@@ -263,6 +260,15 @@ class Study:
                 "success_by_route": routed["success_by_route"],
             }
         return {"routes": modes.arm_summary(episodes, routes, reference), "by_region": by_region}
+
+    def noise_free_routes(self) -> dict[int, set[str]] | None:
+        """The routes the noise-free setting took from each state, read once it has run; None before."""
+        if self._noise_free is None:
+            none = self.work / f"none{self.suffix}.hdf5"
+            if none.exists():
+                episodes = read_hdf5(none)
+                self._noise_free = modes.routes_by_state(episodes, modes.routes_of(episodes))
+        return self._noise_free
 
     def record(self, fields: dict) -> None:
         path = OUT / f"{self.name}.json"

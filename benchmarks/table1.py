@@ -133,6 +133,11 @@ def wall_clock(run: Path) -> Iterator[list[float]]:
         mark.unlink()
 
 
+def denoiser_of(config: dict[str, Any]) -> str:
+    """The denoiser of a unit's saved config (a config without one ran DiffusionPolicyConfig's default, the U-Net)."""
+    return config["policy"].get("denoiser", "unet")
+
+
 def run_unit(task: str, seed: int, parallel_arms: bool = False, denoiser: str = "mlp") -> Path:
     """Run (or resume) one unit; on success write its results and total wall time.
     ``parallel_arms`` plays the baseline and SIME arms in a process each (same results)."""
@@ -167,7 +172,7 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     boot = bootstrap_means(grids)
     record: dict[str, Any] = {
         "task": task,
-        "denoiser": cfg["policy"].get("denoiser", "unet"),
+        "denoiser": denoiser_of(cfg),
         "finetune_steps": cfg.get("finetune_iterations") if cfg.get("finetune") else None,
         "demos": cfg["demos"],
         "seeds": [int(s) for u in units for s in u["results"]["seeds"]],
@@ -199,7 +204,7 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
         for arm in ("baseline", "sime")
     }
     record["wall_s"] = [sum(u["wall_s"]) for u in units]
-    record["setting"] = {"denoiser": cfg["policy"].get("denoiser", "unet"), "train_steps": cfg["train"]["iterations"]}
+    record["setting"] = {"denoiser": record["denoiser"], "train_steps": cfg["train"]["iterations"]}
     return record
 
 
@@ -293,7 +298,7 @@ def report() -> str:
     for path in sorted((OUT / "units").glob("*.json")):
         unit = json.loads(path.read_text())
         cfg = unit["results"]["config"]
-        by_row.setdefault((cfg["task"], cfg["policy"].get("denoiser", "unet")), []).append(unit)
+        by_row.setdefault((cfg["task"], denoiser_of(cfg)), []).append(unit)
     grids = [arm_grids(units) for units in by_row.values()]
     records = [task_record(task, units, g) for ((task, _), units), g in zip(by_row.items(), grids)]
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
