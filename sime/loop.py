@@ -9,8 +9,10 @@ running again skips what is complete and resumes what is not. ``arms=("sime",)``
 SIME arm alone, for selection and ablation variants compared against one full run.
 
 After π0 the arms share nothing, so ``parallel_arms=True`` plays each arm's rounds in its own
-process (one core each) and then gathers them from disk as a resumed run would: the same files
-and results as one process, with the arms at once instead of in turn on two cores.
+process (the driver's threads split between them) and then gathers them from disk as a resumed
+run would: the same files and results as one process, with the arms at once instead of in turn.
+The files are bit-identical when each arm process has as many torch threads as the one process
+had; with fewer, matmul reductions are summed in another order and actions differ by ~1e-6.
 """
 
 from __future__ import annotations

@@ -259,7 +259,16 @@ def test_round_0_baseline_collection_reuses_pi0_in_sample_attempts(tmp_path):
         np.testing.assert_allclose(a.actions, b.actions, atol=1e-5)
 
 
-def test_arms_played_in_their_own_processes_give_the_one_process_run(tmp_path):
+@pytest.fixture
+def one_torch_thread():
+    """One thread in the driver gives each arm process one thread too, so both runs sum alike, bit for bit."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_arms_played_in_their_own_processes_give_the_one_process_run(tmp_path, one_torch_thread):
     cfg = ImproveConfig(
         **TINY_LOOP,
         eval_attempts=2,
