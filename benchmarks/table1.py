@@ -185,6 +185,8 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     for i, arm in ((1, "baseline"), (2, "sime")):
         record[f"{arm}_gain"] = (record[arm] - record["pi0"]) / record["pi0"] if record["pi0"] else None
         record[f"{arm}_minus_pi0_ci"] = list(interval(boot[:, i] - boot[:, 0]))
+        record[f"{arm}_closed"] = failures_closed(record["pi0"], record[arm])
+        record[f"{arm}_closed_ci"] = list(interval(failures_closed(boot[:, 0], boot[:, i])))
     record["sime_minus_baseline_ci"] = list(interval(boot[:, 2] - boot[:, 1]))
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
     record.update(seed_control(grids))
@@ -206,6 +208,13 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["wall_s"] = [sum(u["wall_s"]) for u in units]
     record["setting"] = {"denoiser": record["denoiser"], "train_steps": cfg["train"]["iterations"]}
     return record
+
+
+def failures_closed(pi0: Any, arm: Any) -> Any:
+    """The share of π0's failures an arm turns into successes, (arm − π0) / (1 − π0): unlike the
+    relative gain over π0 it does not shrink with π0's headroom (Lift's π0 at 0.878 caps the
+    relative gain at +13.9 %), so tasks with strong and weak π0s compare with the paper's."""
+    return (arm - pi0) / np.maximum(1 - pi0, 1e-9)  # a pi0 at 1.0 has no failures to close
 
 
 def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[str, Any]:
@@ -372,6 +381,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             f"{in_sample}; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
+        lines.append(closed_line(r))
         lines.append(difficulty_line(row_label(r), r["by_pi0_difficulty"]))
         if r["by_pi0_difficulty_in_sample"]:
             lines.append(difficulty_line(f"{row_label(r)} in-sample", r["by_pi0_difficulty_in_sample"]))
@@ -383,6 +393,19 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
                 f"per-seed gains over pi0: baseline {gains['baseline']}, SIME {gains['sime']}"
             )
     return "\n".join(lines)
+
+
+def closed_line(record: dict[str, Any]) -> str:
+    """One table line of :func:`failures_closed` for both arms, the paper's beside them."""
+    ours = ", ".join(
+        "{} {:+.2f} [{:+.2f},{:+.2f}]".format(name, record[f"{arm}_closed"], *record[f"{arm}_closed_ci"])
+        for arm, name in (("baseline", "baseline"), ("sime", "SIME"))
+    )
+    paper = ""
+    if record["task"] in PAPER:
+        p0, base, sime = PAPER[record["task"]]
+        paper = f" (paper: baseline {failures_closed(p0, base):+.2f}, SIME {failures_closed(p0, sime):+.2f})"
+    return f"{row_label(record)}: share of pi0's failures closed {ours}{paper}"
 
 
 def difficulty_line(task: str, parts: dict[str, Any]) -> str:
