@@ -17,7 +17,12 @@ evaluation states only, not training noise: compare π0 across seeds for that.
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0   # one unit
     OMP_NUM_THREADS=1 python benchmarks/table1.py Can --seed 1 --parallel-arms  # its arms on 2 cores
     OMP_NUM_THREADS=2 python benchmarks/table1.py Can --seed 0 --denoiser unet --parallel-arms
+    OMP_NUM_THREADS=2 python benchmarks/table1.py Can --seed 0 --denoiser unet --demos-only   # its control
     python benchmarks/table1.py --report
+
+A fine-tuning unit's arms train more steps than π0 had, which alone can move success;
+``--demos-only`` adds the control that separates that from what selection bought: π0
+fine-tuned as the arms are, on the demos alone (:func:`run_demos_only`).
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ import numpy as np
 
 from sime.config import ImproveConfig
 from sime.envs.experts import MetaWorldWallExpert
-from sime.loop import run_improve
+from sime.loop import ImproveRun, run_improve
 from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd, units_for_power
 from sime.protocol import paper_config
 
@@ -111,12 +116,12 @@ def unit_name(task: str, seed: int, denoiser: str = "mlp") -> str:
 
 
 @contextmanager
-def wall_clock(run: Path) -> Iterator[list[float]]:
-    """Append this session's wall time to ``run/wall_s.json`` (one entry per session) and yield
+def wall_clock(run: Path, name: str = "wall_s") -> Iterator[list[float]]:
+    """Append this session's wall time to ``run/<name>.json`` (one entry per session) and yield
     the list, whole once the block ends. A session killed too hard to write its time (SIGKILL,
     a machine that went away) left its start in ``run/session_start``; the next session closes
     it at the newest file the killed one wrote, which a checkpoint every 500 steps keeps close."""
-    log, mark = run / "wall_s.json", run / "session_start"
+    log, mark = run / f"{name}.json", run / f"{name}_session_start"
     sessions = json.loads(log.read_text()) if log.exists() else []
     if mark.exists():
         started = float(mark.read_text())
@@ -131,6 +136,22 @@ def wall_clock(run: Path) -> Iterator[list[float]]:
         sessions.append(round(time.time() - start, 1))
         log.write_text(json.dumps(sessions))
         mark.unlink()
+
+
+def run_demos_only(task: str, seed: int, denoiser: str) -> Path:
+    """Add the retraining control (:meth:`sime.loop.ImproveRun.demos_only`) to a finished
+    fine-tuning unit: its round-1 policy fine-tuned on the demos alone, evaluated on the same
+    held-out states, written into the unit's results file as ``demos_only``."""
+    out = OUT / "units" / f"{unit_name(task, seed, denoiser)}.json"
+    if not out.exists():
+        raise SystemExit(f"{out} does not exist: run the unit first (same command without --demos-only)")
+    run = RUNS / unit_name(task, seed, denoiser)
+    with wall_clock(run, "demos_only_wall_s") as sessions:
+        evaluation = ImproveRun(unit_config(task, seed, denoiser), run).demos_only(seed)
+    unit = json.loads(out.read_text())
+    unit.update(demos_only=evaluation, demos_only_wall_s=sessions)
+    out.write_text(json.dumps(unit, indent=2))
+    return out
 
 
 def denoiser_of(config: dict[str, Any]) -> str:
@@ -190,6 +211,7 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["sime_minus_baseline_ci"] = list(interval(boot[:, 2] - boot[:, 1]))
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
     record.update(seed_control(grids))
+    record.update(demos_only_control(units, grids))
     record["by_pi0_difficulty"] = by_pi0_difficulty(grids)
     record["by_pi0_difficulty_in_sample"] = record["in_sample"] = None
     if all(u["results"]["config"]["in_sample_eval"] for u in units):
@@ -284,6 +306,20 @@ def units_for_the_paper_gap(grids: list[list[np.ndarray]]) -> dict[str, Any]:
         "unit_rel_diff_sd": sd,
         "paper_gap": PAPER_GAP,
         "units_for_paper_gap": units_for_power(sd, PAPER_GAP),
+    }
+
+
+def demos_only_control(units: list[dict[str, Any]], grids: list[np.ndarray]) -> dict[str, Any]:
+    """The retraining control of fine-tuning units (:func:`run_demos_only`), where every unit has
+    one: its held-out success and each arm's paired difference from it (what selection bought)."""
+    if not all("demos_only" in u for u in units):
+        return {"demos_only": None}
+    control = np.stack([success_per_state(u["demos_only"]) for u in units])
+    boot = bootstrap_means([*grids, control])
+    return {
+        "demos_only": float(control.mean()),
+        "demos_only_ci": list(interval(boot[:, 3])),
+        **{f"{arm}_minus_demos_only_ci": list(interval(boot[:, i] - boot[:, 3])) for i, arm in ((1, "baseline"), (2, "sime"))},
     }
 
 
@@ -382,6 +418,12 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
         lines.append(closed_line(r))
+        if r["demos_only"] is not None:
+            lines.append(
+                f"{row_label(r)}: retraining control (pi0 fine-tuned on the demos alone, same steps) "
+                f"{with_ci(r, 'demos_only')}; baseline - control {signed(r['baseline_minus_demos_only_ci'])}, "
+                f"SIME - control {signed(r['sime_minus_demos_only_ci'])}"
+            )
         lines.append(difficulty_line(row_label(r), r["by_pi0_difficulty"]))
         if r["by_pi0_difficulty_in_sample"]:
             lines.append(difficulty_line(f"{row_label(r)} in-sample", r["by_pi0_difficulty_in_sample"]))
@@ -462,9 +504,12 @@ if __name__ == "__main__":
     parser.add_argument("--seed", type=int, default=0, help="training seed of the unit")
     parser.add_argument("--parallel-arms", action="store_true", help="after pi0, one process per arm (2 cores)")
     parser.add_argument("--denoiser", choices=sorted(DENOISERS), default="mlp", help="the unit's denoiser (see DENOISERS)")
+    parser.add_argument("--demos-only", action="store_true", help="add the retraining control to a finished fine-tuning unit")
     parser.add_argument("--report", action="store_true", help="only gather the finished units")
     args = parser.parse_args()
-    if args.task:
+    if args.task and args.demos_only:
+        print(f"wrote {run_demos_only(args.task, args.seed, args.denoiser)}", flush=True)
+    elif args.task:
         print(f"wrote {run_unit(args.task, args.seed, args.parallel_arms, args.denoiser)}", flush=True)
     if args.task or args.report:
         print(report())

@@ -250,6 +250,24 @@ class ImproveRun:
                 "eval": self._evaluate(current, seed, r + 1, arm),
             }
 
+    def demos_only(self, seed: int) -> Evaluation:
+        """The retraining control: round 1's policy trained as the arms train theirs (the same
+        steps, fine-tuned from π0 when ``finetune``) on the demos alone, and its held-out
+        evaluation, in ``seed{seed}/round1/demos_only/``. An arm's gain over this policy is
+        what its selected episodes bought; its gain over π0 also holds what retraining alone
+        moves (extra fine-tuning steps can cost success). Resumes like the arms."""
+        if not self.config.finetune:
+            raise ValueError(
+                "demos_only needs finetune=True: retrained from scratch on the demos alone with the same seed, "
+                "round 1's policy is π0 again; compare with π0 of another training seed instead"
+            )
+        demos = self.demos()
+        pi0 = self.policy(seed, 0, "init", demos, None)
+        try:
+            return self._evaluate(self.policy(seed, 1, "demos_only", demos, pi0), seed, 1, "demos_only")
+        finally:
+            self.close()
+
     def _play_arms_apart(self, seed: int) -> None:
         """Play every arm's rounds of ``seed`` in its own process; raise if one fails."""
         self.close()  # the arm processes make their own workers
