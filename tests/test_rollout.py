@@ -225,6 +225,15 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     steps = [trained_steps(ablation / f"seed0/round{r}/{arm}/policy.pt") for r, arm in ((0, "init"), (1, "sime"), (2, "sime"))]
     assert steps == [TINY_TRAIN["iterations"], 8, 8]
     assert not (ablation / "seed0/round0/baseline").exists()
+    # The retraining control: π0 fine-tuned the arms' steps on the demos alone, on π0's evaluation states.
+    control = ImproveRun(one_arm, ablation, progress=False).demos_only(0)
+    assert trained_steps(ablation / "seed0/round1/demos_only/policy.pt") == 8 and control["attempts"] == 2
+    keys = [
+        [e.key for e in read_hdf5(ablation / f"seed0/round{r}/{arm}/eval.hdf5")] for r, arm in ((0, "init"), (1, "demos_only"))
+    ]
+    assert keys[0] == keys[1] and len(control["per_state_successes"]) == TINY_LOOP["eval_states"]
+    with pytest.raises(ValueError, match="needs finetune=True"):
+        ImproveRun(cfg, tmp_path, progress=False).demos_only(0)
     assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
 
 
