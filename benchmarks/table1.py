@@ -119,7 +119,7 @@ def unit_name(task: str, seed: int, denoiser: str = "mlp") -> str:
 def wall_clock(run: Path, name: str = "wall_s") -> Iterator[list[float]]:
     """Append this session's wall time to ``run/<name>.json`` (one entry per session) and yield
     the list, whole once the block ends. A session killed too hard to write its time (SIGKILL,
-    a machine that went away) left its start in ``run/session_start``; the next session closes
+    a machine that went away) left its start in ``run/<name>_session_start``; the next session closes
     it at the newest file the killed one wrote, which a checkpoint every 500 steps keeps close."""
     log, mark = run / f"{name}.json", run / f"{name}_session_start"
     sessions = json.loads(log.read_text()) if log.exists() else []

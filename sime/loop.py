@@ -251,9 +251,9 @@ class ImproveRun:
             }
 
     def demos_only(self, seed: int) -> Evaluation:
-        """The retraining control: round 1's policy trained as the arms train theirs (the same
-        steps, fine-tuned from π0 when ``finetune``) on the demos alone, and its held-out
-        evaluation, in ``seed{seed}/round1/demos_only/``. An arm's gain over this policy is
+        """The retraining control of a fine-tuning run: π0 fine-tuned as the arms fine-tune it
+        (their steps, the same seed) on the demos alone, and its held-out evaluation, in
+        ``seed{seed}/round1/demos_only/``. An arm's gain over this policy is
         what its selected episodes bought; its gain over π0 also holds what retraining alone
         moves (extra fine-tuning steps can cost success). Resumes like the arms."""
         if not self.config.finetune:
