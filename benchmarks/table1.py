@@ -206,8 +206,10 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     for i, arm in ((1, "baseline"), (2, "sime")):
         record[f"{arm}_gain"] = (record[arm] - record["pi0"]) / record["pi0"] if record["pi0"] else None
         record[f"{arm}_minus_pi0_ci"] = list(interval(boot[:, i] - boot[:, 0]))
-        record[f"{arm}_closed"] = failures_closed(record["pi0"], record[arm])
-        record[f"{arm}_closed_ci"] = list(interval(failures_closed(boot[:, 0], boot[:, i])))
+        closed = failures_closed(boot[:, 0], boot[:, i])
+        solvable = record["pi0"] < 1  # a π0 that never fails leaves nothing to close
+        record[f"{arm}_closed"] = float(failures_closed(record["pi0"], record[arm])) if solvable else None
+        record[f"{arm}_closed_ci"] = list(interval(closed[~np.isnan(closed)])) if solvable else None
     record["sime_minus_baseline_ci"] = list(interval(boot[:, 2] - boot[:, 1]))
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
     record.update(seed_control(grids))
@@ -232,11 +234,14 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     return record
 
 
-def failures_closed(pi0: Any, arm: Any) -> Any:
-    """The share of π0's failures an arm turns into successes, (arm − π0) / (1 − π0): unlike the
-    relative gain over π0 it does not shrink with π0's headroom (Lift's π0 at 0.878 caps the
-    relative gain at +13.9 %), so tasks with strong and weak π0s compare with the paper's."""
-    return (arm - pi0) / np.maximum(1 - pi0, 1e-9)  # a pi0 at 1.0 has no failures to close
+def failures_closed(pi0: Any, arm: Any) -> np.ndarray:
+    """The share of π0's failures an arm turns into successes, (arm − π0) / (1 − π0), NaN where
+    π0 never fails: unlike the relative gain over π0 it does not shrink with π0's headroom
+    (Lift's π0 at 0.878 caps the relative gain at +13.9 %), so tasks with strong and weak π0s
+    compare with the paper's."""
+    pi0, arm = np.asarray(pi0, dtype=float), np.asarray(arm, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(pi0 < 1, (arm - pi0) / (1 - pi0), np.nan)
 
 
 def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[str, Any]:
@@ -439,6 +444,8 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
 
 def closed_line(record: dict[str, Any]) -> str:
     """One table line of :func:`failures_closed` for both arms, the paper's beside them."""
+    if record["baseline_closed"] is None:
+        return f"{row_label(record)}: pi0 never fails, no failures to close"
     ours = ", ".join(
         "{} {:+.2f} [{:+.2f},{:+.2f}]".format(name, record[f"{arm}_closed"], *record[f"{arm}_closed_ci"])
         for arm, name in (("baseline", "baseline"), ("sime", "SIME"))
@@ -446,7 +453,7 @@ def closed_line(record: dict[str, Any]) -> str:
     paper = ""
     if record["task"] in PAPER:
         p0, base, sime = PAPER[record["task"]]
-        paper = f" (paper: baseline {failures_closed(p0, base):+.2f}, SIME {failures_closed(p0, sime):+.2f})"
+        paper = f" (paper: baseline {float(failures_closed(p0, base)):+.2f}, SIME {float(failures_closed(p0, sime)):+.2f})"
     return f"{row_label(record)}: share of pi0's failures closed {ours}{paper}"
 
 
