@@ -8,7 +8,8 @@ of its task and seed what it cannot change: the demos and π0 with its evaluatio
 run folder is gone (a new checkout keeps ``results/`` but not ``runs/``) the variant rebuilds
 those from the same seeds and records in ``pi0_equals_table1`` whether π0's evaluations
 came out equal to the committed unit's (training and rollouts are deterministic on one
-machine: the pairing holds only if they did). A variant
+machine: the pairing holds only if they did); where they did, they are copied into the Table I
+run folder, so the next variant of that task and seed starts from them. A variant
 runs in ``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again;
 finished variants go to ``results/ablations/units/``. ``--report`` writes
 ``results/ablations/{selection,ablation}.{txt,json}`` with the paper's Can-20 gains beside
@@ -142,7 +143,10 @@ def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False,
         unit["pi0_from"] = str(pi0)
     if rebuilt and variant not in TRAINING:
         unit["pi0_equals_table1"] = same_pi0(results, json.loads(table1_unit.read_text())["results"])
-        if not unit["pi0_equals_table1"]:
+        if unit["pi0_equals_table1"]:
+            # the next variant of this task and seed takes them from here instead of rebuilding
+            copy_missing(run, base, shared, f"{run} lost what it rebuilt")
+        else:
             print(f"warning: the rebuilt pi0's evaluations differ from {table1_unit}: pairing with Table I is off")
     return write_unit(task, seed, variant, unit)
 
