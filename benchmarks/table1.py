@@ -129,6 +129,7 @@ def wall_clock(run: Path, name: str = "wall_s") -> Iterator[list[float]]:
         sessions.append(round(max(last - started, 0.0), 1))
         log.write_text(json.dumps(sessions))  # now: this session may be killed too
     start = time.time()
+    run.mkdir(parents=True, exist_ok=True)
     mark.write_text(repr(start))
     try:
         yield sessions
