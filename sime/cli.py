@@ -302,13 +302,15 @@ def cmd_tasks(args: argparse.Namespace) -> None:
     from sime.envs import all_tasks, env_id
     from sime.envs.experts import make_expert
 
-    print(f"{'task':<28} {'gymnasium id':<40} scripted strategies")
-    for task in all_tasks():
+    tasks = all_tasks()
+    name_width, id_width = max(map(len, tasks)), max(len(env_id(t)) for t in tasks)
+    print(f"{'task':<{name_width}}  {'gymnasium id':<{id_width}}  scripted strategies")
+    for task in tasks:
         try:
             strategies = ", ".join(make_expert(task).strategies)
         except ValueError:
             strategies = "(no expert: bring robomimic demos)"
-        print(f"{task:<28} {env_id(task):<40} {strategies}")
+        print(f"{task:<{name_width}}  {env_id(task):<{id_width}}  {strategies}")
 
 
 # --- the parser ---------------------------------------------------------------------------------------

@@ -147,6 +147,8 @@ def test_version_tasks_and_positional_help(capsys):
     assert main(["tasks"]) == 0
     listing = capsys.readouterr().out
     assert "sime/Lift-v0" in listing and "left, right" in listing and "sime/MetaWorld-reach-wall-v3" in listing
+    rows = listing.splitlines()
+    assert len({row.index("sime/") for row in rows[1:]}) == 1  # one column, however long a task's name
     with pytest.raises(SystemExit):
         main(["eval", "--help"])
     text = capsys.readouterr().out
