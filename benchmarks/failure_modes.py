@@ -21,6 +21,9 @@ their record, others stay) and ``table.txt``.
 
     python benchmarks/failure_modes.py                   # the Can stores under runs/ that exist
     python benchmarks/failure_modes.py runs/table1/Can_seed0/seed0/round0/init/eval.hdf5 ...
+
+A store of any single-object RoboMimic task can be named (Square: the nut, Lift: the cube);
+without arguments it reads the Can stores only.
 """
 
 from __future__ import annotations
