@@ -143,10 +143,10 @@ def run_demos_only(task: str, seed: int, denoiser: str) -> Path:
     """Add the retraining control (:meth:`sime.loop.ImproveRun.demos_only`) to a finished
     fine-tuning unit: its round-1 policy fine-tuned on the demos alone, evaluated on the same
     held-out states, written into the unit's results file as ``demos_only``."""
-    out = OUT / "units" / f"{unit_name(task, seed, denoiser)}.json"
+    name = unit_name(task, seed, denoiser)
+    out, run = OUT / "units" / f"{name}.json", RUNS / name
     if not out.exists():
         raise SystemExit(f"{out} does not exist: run the unit first (same command without --demos-only)")
-    run = RUNS / unit_name(task, seed, denoiser)
     with wall_clock(run, "demos_only_wall_s") as sessions:
         evaluation = ImproveRun(unit_config(task, seed, denoiser), run).demos_only(seed)
     unit = json.loads(out.read_text())
@@ -204,13 +204,15 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     for i, arm in enumerate(ARMS):
         record[arm] = float(grids[i].mean())
         record[f"{arm}_ci"] = list(interval(boot[:, i]))
+    solvable = record["pi0"] < 1  # a π0 that never fails leaves nothing to close
     for i, arm in ((1, "baseline"), (2, "sime")):
         record[f"{arm}_gain"] = (record[arm] - record["pi0"]) / record["pi0"] if record["pi0"] else None
         record[f"{arm}_minus_pi0_ci"] = list(interval(boot[:, i] - boot[:, 0]))
-        closed = failures_closed(boot[:, 0], boot[:, i])
-        solvable = record["pi0"] < 1  # a π0 that never fails leaves nothing to close
-        record[f"{arm}_closed"] = float(failures_closed(record["pi0"], record[arm])) if solvable else None
-        record[f"{arm}_closed_ci"] = list(interval(closed[~np.isnan(closed)])) if solvable else None
+        record[f"{arm}_closed"] = record[f"{arm}_closed_ci"] = None
+        if solvable:
+            closed = failures_closed(boot[:, 0], boot[:, i])
+            record[f"{arm}_closed"] = float(failures_closed(record["pi0"], record[arm]))
+            record[f"{arm}_closed_ci"] = list(interval(closed[~np.isnan(closed)]))
     record["sime_minus_baseline_ci"] = list(interval(boot[:, 2] - boot[:, 1]))
     record["pi0_per_seed"] = [float(g.mean()) for g in grids[0]]
     record.update(seed_control(grids))
