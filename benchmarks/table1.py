@@ -59,12 +59,15 @@ PAPER = {
 }
 # Why a paper task has no row yet (said in the table instead of leaving it out silently)
 NOT_RUN = {
-    "Square": "scripted demonstrator exists; a Can unit (held-out evaluation only) took 146 min with the 2 cores to itself, and Square's episodes are longer",
+    "Square": "scripted demonstrator exists; its seed-0 unit took 4 h of the 2 cores",
     "Transport": "no scripted demonstrator (two arms); robomimic's human demos are not reachable offline",
     "ToolHang": "no scripted demonstrator; robomimic's human demos are not reachable offline",
 }
 # The paper's average increments, SIME +12.3 % against the baseline's +5.6 %: the gap to detect.
 PAPER_GAP = 0.123 - 0.056
+# Below this π0 success a task's relative gain is noise (Square's 0.038: one point of absolute
+# success is +26 %), so the average increment is also given without such tasks.
+MIN_PI0 = 0.1
 
 # Where every unit departs from the paper protocol, and why:
 COMMON: dict[str, Any] = {
@@ -358,6 +361,10 @@ def report() -> str:
     # the paper's average increment is over one protocol's tasks: the MLP rows, the table's main ones
     main = [i for i, r in enumerate(records) if r["denoiser"] == "mlp"]
     average = average_increment([records[i] for i in main], [grids[i] for i in main])
+    strong = [i for i in main if records[i]["pi0"] >= MIN_PI0]
+    if strong != main:
+        weak_removed = average_increment([records[i] for i in strong], [grids[i] for i in strong])
+        average[f"pi0_at_least_{MIN_PI0}"] = {k: v for k, v in weak_removed.items() if "_gain" in k or k == "tasks"}
     (OUT / "average.json").write_text(json.dumps(average, indent=2))
     text = table_text(records, average)
     (OUT / "table.txt").write_text(text + "\n")
@@ -384,6 +391,18 @@ def signed(ci: list[float]) -> str:
     return "[{:+.3f},{:+.3f}]".format(*ci)
 
 
+def average_line(average: dict[str, Any], over: str) -> str:
+    """One line of the average increment of both arms, their CIs and that of their difference."""
+    cell = {k: "[{:+.1f}%,{:+.1f}%]".format(*(100 * v for v in average[f"{k}_ci"])) for k in ("baseline_gain", "sime_gain")}
+    return (
+        f"average increment {over}: baseline {average['baseline_gain'] * 100:+.1f}% {cell['baseline_gain']}, "
+        f"SIME {average['sime_gain'] * 100:+.1f}% {cell['sime_gain']}, SIME - baseline "
+        "[{:+.1f},{:+.1f}] points (paper, 5 tasks: +5.6%, +12.3%)".format(
+            *(100 * v for v in average["sime_minus_baseline_gain_ci"])
+        )
+    )
+
+
 def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
     lines = [
         "Table I at CPU scale: success on held-out states (95% bootstrap CI over seeds and states);",
@@ -404,14 +423,10 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
     for task, paper in PAPER.items():
         if task not in {r["task"] for r in records}:
             lines.append(f"{task:<20}not run: {NOT_RUN[task]} (paper pi0/base/SIME {'/'.join(f'{v:.3f}' for v in paper)})")
-    cell = {k: "[{:+.1f}%,{:+.1f}%]".format(*(100 * v for v in average[f"{k}_ci"])) for k in ("baseline_gain", "sime_gain")}
-    lines.append(
-        f"average increment over the {len(average['tasks'])} MLP task(s): baseline {average['baseline_gain'] * 100:+.1f}% "
-        f"{cell['baseline_gain']}, SIME {average['sime_gain'] * 100:+.1f}% {cell['sime_gain']}, SIME - baseline "
-        "[{:+.1f},{:+.1f}] points (paper, 5 tasks: +5.6%, +12.3%)".format(
-            *(100 * v for v in average["sime_minus_baseline_gain_ci"])
-        )
-    )
+    lines.append(average_line(average, f"over the {len(average['tasks'])} MLP task(s)"))
+    if f"pi0_at_least_{MIN_PI0}" in average:
+        part = average[f"pi0_at_least_{MIN_PI0}"]
+        lines.append(average_line(part, f"over the {len(part['tasks'])} whose pi0 >= {MIN_PI0}"))
     if "units_for_paper_gap" in average:
         lines.append(
             f"spread of a unit's (SIME - baseline) / pi0 around its task's mean: sd {average['unit_rel_diff_sd'] * 100:.1f} "
@@ -502,7 +517,7 @@ def plot(records: list[dict[str, Any]]) -> None:
     ax.set_ylabel("held-out success")
     ax.set_ylim(0, 1.02)
     ax.set_title("Table I at CPU scale (95% bootstrap CI)")
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     fig.savefig(OUT / "table1.png", dpi=110)
     plt.close(fig)
