@@ -376,8 +376,16 @@ def _exit_with_parent(driver: int) -> None:
     got here): a rerun of the driver would otherwise start a second writer of the same files."""
     while os.getppid() == driver:
         time.sleep(1.0)
-    for worker in multiprocessing.active_children():
-        worker.terminate()  # an env worker left behind would print a BrokenPipeError traceback
+    # nobody asked for this teardown's output: the main thread, still running, would print a
+    # traceback for each env worker's pipe as it closes
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    workers = multiprocessing.active_children()
+    for worker in workers:
+        worker.kill()  # an env worker left behind would print a BrokenPipeError traceback
+    for worker in workers:
+        worker.join(timeout=5.0)
     os._exit(1)
 
 
