@@ -68,6 +68,7 @@ PAPER_GAP = 0.123 - 0.056
 # Below this π0 success a task's relative gain is noise (Square's 0.038: one point of absolute
 # success is +26 %), so the average increment is also given without such tasks.
 MIN_PI0 = 0.1
+STRONG_PI0 = f"pi0_at_least_{MIN_PI0}"  # average.json's key for that average
 
 # Where every unit departs from the paper protocol, and why:
 COMMON: dict[str, Any] = {
@@ -300,7 +301,6 @@ def average_increment(records: list[dict[str, Any]], grids: list[list[np.ndarray
         "baseline_gain_ci": list(interval(boot[:, 0])),
         "sime_gain_ci": list(interval(boot[:, 1])),
         "sime_minus_baseline_gain_ci": list(interval(boot[:, 1] - boot[:, 0])),
-        **units_for_the_paper_gap(grids),
     }
 
 
@@ -360,11 +360,11 @@ def report() -> str:
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
     # the paper's average increment is over one protocol's tasks: the MLP rows, the table's main ones
     main = [i for i, r in enumerate(records) if r["denoiser"] == "mlp"]
-    average = average_increment([records[i] for i in main], [grids[i] for i in main])
+    main_grids = [grids[i] for i in main]
+    average = {**average_increment([records[i] for i in main], main_grids), **units_for_the_paper_gap(main_grids)}
     strong = [i for i in main if records[i]["pi0"] >= MIN_PI0]
     if strong != main:
-        weak_removed = average_increment([records[i] for i in strong], [grids[i] for i in strong])
-        average[f"pi0_at_least_{MIN_PI0}"] = {k: v for k, v in weak_removed.items() if "_gain" in k or k == "tasks"}
+        average[STRONG_PI0] = average_increment([records[i] for i in strong], [grids[i] for i in strong])
     (OUT / "average.json").write_text(json.dumps(average, indent=2))
     text = table_text(records, average)
     (OUT / "table.txt").write_text(text + "\n")
@@ -424,8 +424,8 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         if task not in {r["task"] for r in records}:
             lines.append(f"{task:<20}not run: {NOT_RUN[task]} (paper pi0/base/SIME {'/'.join(f'{v:.3f}' for v in paper)})")
     lines.append(average_line(average, f"over the {len(average['tasks'])} MLP task(s)"))
-    if f"pi0_at_least_{MIN_PI0}" in average:
-        part = average[f"pi0_at_least_{MIN_PI0}"]
+    if STRONG_PI0 in average:
+        part = average[STRONG_PI0]
         lines.append(average_line(part, f"over the {len(part['tasks'])} whose pi0 >= {MIN_PI0}"))
     if "units_for_paper_gap" in average:
         lines.append(
