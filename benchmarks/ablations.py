@@ -1,20 +1,24 @@
 """The paper's selection table, ablation table and five-round curve, on Table I's protocol.
 
 A *variant* changes one thing of a Table I unit (benchmarks/table1.py: same task, seed,
-demos, π0 and evaluation states). Selection and ablation variants run the SIME arm only;
-the rounds variant runs both arms for five rounds. Each variant takes from the Table I unit
-of its task and seed what it cannot change: the demos and π0 with its evaluations, and for
-``rounds5`` the whole of round 0 and 1. So the Table I unit must have run first; where its
-run folder is gone (a new checkout keeps ``results/`` but not ``runs/``) the variant rebuilds
-those from the same seeds and records in ``pi0_equals_table1`` whether π0's evaluations
-came out equal to the committed unit's (training and rollouts are deterministic on one
-machine: the pairing holds only if they did); where they did, they are copied into the Table I
-run folder, so the next variant of that task and seed starts from them. A variant
-runs in ``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again;
-finished variants go to ``results/ablations/units/``. ``--report`` writes
+demos, π0 and evaluation states). Selection and ablation variants run the SIME arm only; the
+rounds variant runs both arms for five rounds. Each variant takes from the Table I unit of
+its task and seed what it cannot change: the demos and π0 with its evaluations, for
+``rounds5`` the whole of round 0 and 1, and for a variant that changes only what follows the
+collection (``selection_sr_iql``) the SIME arm's round-0 rollouts where the run folder has
+them. So the Table I unit must have run first; where its run folder is gone (a new checkout
+keeps ``results/`` but not ``runs/``) the variant rebuilds those from the same seeds and
+records in ``pi0_equals_table1`` whether π0's evaluations came out equal to the committed
+unit's (training and rollouts are deterministic on one machine: the pairing holds only if
+they did); where they did, they are copied into the Table I run folder, so the next variant
+of that task and seed starts from them. A variant runs in
+``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again; finished
+variants go to ``results/ablations/units/``. ``--report`` writes
 ``results/ablations/{selection,ablation}.{txt,json}`` with the paper's Can-20 gains beside
-ours, and ``rounds.{txt,json,png}``, and ``training.{txt,json}`` (``train120k``: all three arms
-trained twice as long, beside Table I's same seeds).
+ours (a variant run on several tasks also gets its gain averaged over them, beside Table I's
+SIME on the same seeds: ``{selection,ablation}_average.json``), ``rounds.{txt,json,png}``,
+and ``training.{txt,json}`` (``train120k``: all three arms trained twice as long, beside
+Table I's same seeds).
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0          # first
     OMP_NUM_THREADS=1 python benchmarks/ablations.py pick-place-wall-v3 selection_random --seed 0
@@ -61,7 +65,7 @@ from table1 import denoiser_of, per_state, signed, success_per_state, unit_confi
 from sime.config import ImproveConfig
 from sime.diffusion.train import checkpoint_metadata
 from sime.loop import run_improve
-from sime.metrics import bootstrap_means, interval
+from sime.metrics import average_gain_bootstrap, bootstrap_means, interval
 from sime.protocol import merge
 
 HERE = Path(__file__).parent
@@ -97,6 +101,7 @@ TRAINING = {
 VARIANTS = {**SELECTION, **ABLATION, **ROUNDS, **TRAINING}
 BOTH_ARMS = (*ROUNDS, *TRAINING)
 SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
+AFTER_COLLECTION = ("selection", "intra", "iql", "beta", "arms")  # early_stop is not: it cuts the collection
 
 
 def variant_config(task: str, seed: int, variant: str) -> ImproveConfig:
@@ -118,6 +123,13 @@ def shared_paths(seed: int, variant: str, config: ImproveConfig) -> list[str]:
     return ["demos.hdf5", f"{init}/policy.pt", *(f"{init}/{e}" for e in evals)]
 
 
+def same_collection(config: ImproveConfig, seed: int) -> bool:
+    """Whether ``config`` collects the SIME arm's round 0 as Table I's unit does: it differs
+    from it only in fields read after the collection (selection, intra-demo weights, arms)."""
+    mine, table1 = config.to_dict(), unit_config(config.task, seed).to_dict()
+    return all(mine[k] == table1[k] for k in mine if k not in AFTER_COLLECTION)
+
+
 def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False, pi0: Path | None = None) -> Path:
     if variant in SAME_AS_TABLE1:
         raise SystemExit(f"{variant} is Table I's SIME arm: run benchmarks/table1.py {task} --seed {seed}")
@@ -134,6 +146,9 @@ def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False,
         print(f"{base} lacks {shared}: the variant rebuilds them (demos, pi0 and its evaluations)")
     else:
         copy_missing(base, run, shared, f"run benchmarks/table1.py {task} --seed {seed} first")
+        collection = f"seed{seed}/round0/sime/collect.hdf5"
+        if same_collection(config, seed) and (base / collection).exists():
+            copy_missing(base, run, [collection], "")  # the same rollouts: replaying them would give these
     if pi0 is not None:
         adopt_pi0(pi0, run / f"seed{seed}" / "round0" / "init" / "policy.pt", config, seed, variant)
     with wall_clock(run) as sessions:
@@ -210,13 +225,20 @@ def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
     return units
 
 
-def variant_row(task: str, variant: str, units: list[dict[str, Any]], paper: float | None) -> dict[str, Any]:
-    """One variant's row, with Table I's SIME arm on the same seeds beside it (paired: same π0,
-    same evaluation states), since variants may have run on fewer seeds than Table I."""
+def variant_grids(task: str, units: list[dict[str, Any]]) -> tuple[list[int], list[np.ndarray]]:
+    """The variant's seeds and its (seeds, states) grids of π0, its SIME arm and Table I's
+    SIME arm on the same seeds (paired: same π0, same evaluation states)."""
     seeds = [int(s) for u in units for s in u["results"]["seeds"]]
     pi0 = np.stack([per_state(u["results"], "pi0") for u in units])
     sime = np.stack([per_state(u["results"], "sime") for u in units])
     reference = np.stack([per_state(table1_unit(task, seed)["results"], "sime") for seed in seeds])
+    return seeds, [pi0, sime, reference]
+
+
+def variant_row(task: str, variant: str, units: list[dict[str, Any]], paper: float | None) -> dict[str, Any]:
+    """One variant's row, with Table I's SIME arm on the same seeds beside it, since variants
+    may have run on fewer seeds than Table I."""
+    seeds, (pi0, sime, reference) = variant_grids(task, units)
     boot = bootstrap_means([pi0, sime, reference])
     gain = (sime.mean() - pi0.mean()) / pi0.mean() if pi0.mean() else None
     return {
@@ -236,6 +258,35 @@ def variant_row(task: str, variant: str, units: list[dict[str, Any]], paper: flo
     }
 
 
+def task_average(variant: str, by_task: dict[str, list[dict[str, Any]]], paper: float | None) -> dict[str, Any]:
+    """A variant's relative gain over π0 averaged over the tasks it ran on (the paper's
+    "average increment"), beside Table I's SIME arm on the same seeds; each task is
+    resampled on its own, and the difference of the two gains is paired."""
+    grids = {task: variant_grids(task, units) for task, units in sorted(by_task.items())}
+    boot = average_gain_bootstrap([g for _, g in grids.values()])
+    gains = [[(g[i].mean() - g[0].mean()) / g[0].mean() for i in (1, 2)] for _, g in grids.values()]
+    return {
+        "variant": variant,
+        "seeds": {task: seeds for task, (seeds, _) in grids.items()},
+        "sime_gain": float(np.mean([g[0] for g in gains])),
+        "sime_gain_ci": list(interval(boot[:, 0])),
+        "table1_sime_gain_same_seeds": float(np.mean([g[1] for g in gains])),
+        "table1_sime_gain_ci": list(interval(boot[:, 1])),
+        "gain_minus_table1_ci": list(interval(boot[:, 0] - boot[:, 1])),
+        "paper_gain_can20": paper,
+    }
+
+
+def average_line(r: dict[str, Any]) -> str:
+    seeds = ", ".join(f"{task} {seeds}" for task, seeds in r["seeds"].items())
+    return (
+        f"{r['variant']}, average over tasks ({seeds}): gain {r['sime_gain'] * 100:+.1f}% "
+        f"[{r['sime_gain_ci'][0] * 100:+.1f}, {r['sime_gain_ci'][1] * 100:+.1f}], Table I SIME same seeds "
+        f"{r['table1_sime_gain_same_seeds'] * 100:+.1f}%, difference [{r['gain_minus_table1_ci'][0] * 100:+.1f}, "
+        f"{r['gain_minus_table1_ci'][1] * 100:+.1f}] points"
+    )
+
+
 def round1(unit: dict[str, Any]) -> dict[str, Any]:
     """The SIME arm's round-1 entry of a unit (one training seed)."""
     return next(iter(unit["results"]["seeds"].values()))["rounds"][1]["sime"]
@@ -253,7 +304,13 @@ def report() -> None:
             for task, variant in sorted(units)
             if variant in variants
         ]
+        by_variant: dict[str, dict[str, list[dict[str, Any]]]] = {}
+        for task, variant in units:
+            if variant in variants and variant not in SAME_AS_TABLE1:
+                by_variant.setdefault(variant, {})[task] = units[(task, variant)]
+        averages = [task_average(v, tasks, variants[v][1]) for v, tasks in sorted(by_variant.items()) if len(tasks) > 1]
         (OUT / f"{table}.json").write_text(json.dumps(rows, indent=2))
+        (OUT / f"{table}_average.json").write_text(json.dumps(averages, indent=2))
         lines = [
             f"{table} table, SIME arm pi1' on held-out states (95% bootstrap CI over seeds and states); paper: Can-20",
             f"{'task':<20}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}  "
@@ -268,6 +325,7 @@ def report() -> None:
                 f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {r['selected']}  "
                 + " ".join(f"{c:.2f}" for c in r["collect_success"])
             )
+        lines += [average_line(r) for r in averages]
         (OUT / f"{table}.txt").write_text("\n".join(lines) + "\n")
         print("\n".join(lines))
     rounds = {task: runs for (task, variant), runs in units.items() if variant in ROUNDS}
