@@ -14,7 +14,7 @@ they did); where they did, they are copied into the Table I run folder, so the n
 of that task and seed starts from them. A variant runs in
 ``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again; finished
 variants go to ``results/ablations/units/``. ``--report`` writes
-``results/ablations/{selection,ablation}.{txt,json}`` with the paper's Can-20 gains beside
+``results/ablations/{selection,ablation}.{txt,json,png}`` with the paper's Can-20 gains beside
 ours (a variant run on several tasks also gets its gain averaged over them, beside Table I's
 SIME on the same seeds: ``{selection,ablation}_average.json``), ``rounds.{txt,json,png}``,
 and ``training.{txt,json}`` (``train120k``: all three arms trained twice as long, beside
@@ -328,6 +328,7 @@ def report() -> None:
         lines += [average_line(r) for r in averages]
         (OUT / f"{table}.txt").write_text("\n".join(lines) + "\n")
         print("\n".join(lines))
+        plot_table(table, [r for r in rows if r["variant"] not in SAME_AS_TABLE1])
     rounds = {task: runs for (task, variant), runs in units.items() if variant in ROUNDS}
     if rounds:
         report_rounds(rounds)
@@ -426,6 +427,37 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
     (OUT / "rounds.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot_rounds(rows)
+
+
+def plot_table(table: str, rows: list[dict[str, Any]]) -> None:
+    """``<table>.png``: each variant's π1′ beside π0, and its paired difference from Table I's
+    SIME arm on the same seeds, the comparison the table is about."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 0.4 * len(rows) + 1.4), sharey=True)
+    y = np.arange(len(rows))[::-1]
+    for yi, r in zip(y, rows):
+        low, high = r["sime_ci"]
+        left.errorbar(r["sime"], yi, xerr=[[r["sime"] - low], [high - r["sime"]]], fmt="o", color="tab:orange", capsize=3)
+        left.plot(r["pi0"], yi, "|", color="tab:gray", markersize=12)
+        left.plot(r["table1_sime_same_seeds"], yi, "x", color="black")
+        low, high = r["minus_table1_sime_ci"]
+        mid = r["sime"] - r["table1_sime_same_seeds"]
+        color = "tab:red" if high < 0 else "tab:green" if low > 0 else "tab:gray"
+        right.errorbar(mid, yi, xerr=[[mid - low], [high - mid]], fmt="o", color=color, capsize=3)
+    paper = ["-" if r["paper_gain_can20"] is None else f"{r['paper_gain_can20'] * 100:+.1f}%" for r in rows]
+    labels = [f"{r['task']} {r['variant']}\n{len(r['seeds'])} seed(s), paper {p}" for r, p in zip(rows, paper)]
+    left.set_yticks(y, labels, fontsize=7)
+    left.set_xlabel("held-out success: variant (orange), π0 (|), Table I SIME (x)", fontsize=8)
+    right.axvline(0, color="black", linewidth=0.8)
+    right.set_xlabel("variant − Table I SIME, same seeds (95% CI)", fontsize=8)
+    fig.suptitle(f"{table} table (SIME arm; paper numbers are Can-20 gains over π0)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(OUT / f"{table}.png", dpi=110)
+    plt.close(fig)
 
 
 def plot_rounds(rows: list[dict[str, Any]]) -> None:
