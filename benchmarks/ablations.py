@@ -11,7 +11,9 @@ keeps ``results/`` but not ``runs/``) the variant rebuilds those from the same s
 records in ``pi0_equals_table1`` whether π0's evaluations came out equal to the committed
 unit's (training and rollouts are deterministic on one machine: the pairing holds only if
 they did); where they did, they are copied into the Table I run folder, so the next variant
-of that task and seed starts from them. A variant runs in
+of that task and seed starts from them. Where they did not, ``ablation_sime_rerun`` reruns
+Table I's SIME arm from the rebuilt π0, and the report pairs every variant that shares that
+π0 with it (column "rerun SIME, same pi0"). A variant runs in
 ``runs/ablations/<task>_seed<seed>_<variant>/`` and resumes when run again; finished
 variants go to ``results/ablations/units/``. ``--report`` writes
 ``results/ablations/{selection,ablation}.{txt,json,png}`` with the paper's Can-20 gains beside
@@ -88,7 +90,11 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_sigma0.03": ({"exploration": {**SIGMA, "noise_scale": 0.03, "schedule": "annealed"}}, None),
     "ablation_sigma0.3": ({"exploration": {**SIGMA, "noise_scale": 0.3, "schedule": "annealed"}}, None),
     "ablation_sime": ({}, 0.108),  # Table I's SIME arm itself
+    # Table I's SIME arm again, from a rebuilt π0: the paired reference of the variants that
+    # rebuilt the same π0, and how far a rerun alone moves SIME's π1′
+    "ablation_sime_rerun": ({}, 0.108),
 }
+RERUN = "ablation_sime_rerun"
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
 # Twice Table I's training for every policy, π0 included: pick-place-wall's success was still
 # rising at 60k steps and its outcomes were more decided by the state at 120k (results/diversity).
@@ -140,6 +146,8 @@ def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False,
     config = variant_config(task, seed, variant)
     shared = shared_paths(seed, variant, config)
     rebuilt = not all((base / p).exists() for p in shared)
+    if variant == RERUN and not rebuilt:
+        raise SystemExit(f"{base} has Table I's pi0, from which {variant} would replay Table I's SIME arm exactly")
     if rebuilt:
         # a new checkout keeps committed results but not runs/: rebuild what the unit shared,
         # which the same seeds make the same on the same machine (checked below)
@@ -235,13 +243,32 @@ def variant_grids(task: str, units: list[dict[str, Any]]) -> tuple[list[int], li
     return seeds, [pi0, sime, reference]
 
 
-def variant_row(task: str, variant: str, units: list[dict[str, Any]], paper: float | None) -> dict[str, Any]:
+def seed_of(unit: dict[str, Any]) -> int:
+    return int(next(iter(unit["results"]["seeds"])))
+
+
+def same_pi0_reruns(units: list[dict[str, Any]], reruns: list[dict[str, Any]]) -> list[dict[str, Any]] | None:
+    """The SIME-arm rerun of each unit's seed, where every one of them started from the unit's
+    own π0 (equal per-state evaluations), else None: a rerun pairs exactly with a variant that
+    rebuilt π0, which Table I's SIME arm does not."""
+    by_seed = {seed_of(r): r for r in reruns}
+    matches = [by_seed.get(seed_of(u)) for u in units]
+    if any(m is None or not same_pi0(u["results"], m["results"]) for u, m in zip(units, matches)):
+        return None
+    return matches  # type: ignore[return-value]
+
+
+def variant_row(
+    task: str, variant: str, units: list[dict[str, Any]], paper: float | None, reruns: list[dict[str, Any]]
+) -> dict[str, Any]:
     """One variant's row, with Table I's SIME arm on the same seeds beside it, since variants
-    may have run on fewer seeds than Table I."""
+    may have run on fewer seeds than Table I, and the SIME rerun from the same π0 where there is one."""
     seeds, (pi0, sime, reference) = variant_grids(task, units)
-    boot = bootstrap_means([pi0, sime, reference])
+    matches = same_pi0_reruns(units, reruns)
+    rerun = [np.stack([per_state(m["results"], "sime") for m in matches])] if matches else []
+    boot = bootstrap_means([pi0, sime, reference, *rerun])
     gain = (sime.mean() - pi0.mean()) / pi0.mean() if pi0.mean() else None
-    return {
+    row = {
         "task": task,
         "variant": variant,
         "seeds": seeds,
@@ -256,6 +283,10 @@ def variant_row(task: str, variant: str, units: list[dict[str, Any]], paper: flo
         "collect_success": [round1(u)["collected"]["success_rate"] for u in units],
         "paper_gain_can20": paper,
     }
+    if rerun:
+        row["rerun_sime_same_pi0"] = float(rerun[0].mean())
+        row["minus_rerun_sime_ci"] = list(interval(boot[:, 1] - boot[:, 3]))
+    return row
 
 
 def task_average(variant: str, by_task: dict[str, list[dict[str, Any]]], paper: float | None) -> dict[str, Any]:
@@ -300,7 +331,7 @@ def report() -> None:
     units = load_units()
     for table, variants in (("selection", SELECTION), ("ablation", ABLATION)):
         rows = [
-            variant_row(task, variant, units[(task, variant)], variants[variant][1])
+            variant_row(task, variant, units[(task, variant)], variants[variant][1], units.get((task, RERUN), []))
             for task, variant in sorted(units)
             if variant in variants
         ]
@@ -314,15 +345,21 @@ def report() -> None:
         lines = [
             f"{table} table, SIME arm pi1' on held-out states (95% bootstrap CI over seeds and states); paper: Can-20",
             f"{'task':<20}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}  "
-            f"{'Table I SIME, same seeds':>24}  {'difference CI':>16}  selected  collection success",
+            f"{'Table I SIME, same seeds':>24}  {'difference CI':>16}  {'rerun SIME, same pi0':>20}  {'difference CI':>16}  "
+            "selected  collection success",
         ]
         for r in rows:
             gain = f"{r['sime_gain'] * 100:+.1f}%" if r["sime_gain"] is not None else "-"
             paper = f"{r['paper_gain_can20'] * 100:+.1f}%" if r["paper_gain_can20"] is not None else "-"
             cell, diff = with_ci(r, "sime"), signed(r["minus_table1_sime_ci"])
+            rerun, rerun_diff = (
+                (f"{r['rerun_sime_same_pi0']:.3f}", signed(r["minus_rerun_sime_ci"]))
+                if "rerun_sime_same_pi0" in r
+                else ("-", "-")
+            )
             lines.append(
                 f"{r['task']:<20}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}  "
-                f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {r['selected']}  "
+                f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {rerun:>20}  {rerun_diff:>16}  {r['selected']}  "
                 + " ".join(f"{c:.2f}" for c in r["collect_success"])
             )
         lines += [average_line(r) for r in averages]
