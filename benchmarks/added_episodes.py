@@ -1,0 +1,128 @@
+"""How a retrained policy's held-out success moves with the number of self-collected episodes
+it was given, over every committed Table I arm and selection or ablation variant (MLP).
+
+On Can every π1 of seed 3 fell below π0, and by more the more episodes were added, whatever
+explored or selected them; this puts each arm beside that trend, task by task. Each point
+is one retrained policy: its round-1 selected episodes and its held-out success minus its
+own π0's (same seed, demos and states). Per task, the Pearson correlation of that change
+with log(1 + episodes). Reads only committed results, so it reruns in seconds:
+
+    python benchmarks/added_episodes.py
+
+and writes ``results/added_episodes/{points.json,summary.json,summary.txt,added_episodes.png}``.
+A correlation over a task's seeds mixes their π0s; the variants of one seed share one (or
+a rebuild of it from the same seeds: `pi0_equals_table1` in the unit).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from ablations import OUT as ABLATIONS
+from ablations import ROUNDS, TRAINING
+from table1 import OUT as TABLE1
+from table1 import denoiser_of, per_state
+
+OUT = Path(__file__).parent / "results" / "added_episodes"
+
+
+def point(results: dict[str, Any], arm: str, source: str) -> dict[str, Any]:
+    seed, rounds = next(iter(results["seeds"].items()))
+    pi0, pi1 = per_state(results, "pi0").mean(), per_state(results, arm).mean()
+    return {
+        "task": results["config"]["task"],
+        "seed": int(seed),
+        "source": source,
+        "selected": int(rounds["rounds"][1][arm]["selected"]),
+        "pi0": float(pi0),
+        "pi1": float(pi1),
+        "change": float(pi1 - pi0),
+    }
+
+
+def collect_points() -> list[dict[str, Any]]:
+    """Table I's baseline and SIME arms, then every finished single-round variant's SIME arm."""
+    points = []
+    for path in sorted((TABLE1 / "units").glob("*.json")):
+        results = json.loads(path.read_text())["results"]
+        if denoiser_of(results["config"]) == "mlp":
+            points += [point(results, arm, f"table1_{arm}") for arm in ("baseline", "sime")]
+    for path in sorted((ABLATIONS / "units").glob("*.json")):
+        unit = json.loads(path.read_text())
+        if unit.get("finished", True) and unit["variant"] not in (*ROUNDS, *TRAINING):
+            points.append(point(unit["results"], "sime", unit["variant"]))
+    return points
+
+
+def correlation(points: list[dict[str, Any]]) -> float | None:
+    x, y = np.log1p([p["selected"] for p in points]), np.array([p["change"] for p in points])
+    return float(np.corrcoef(x, y)[0, 1]) if len(points) > 2 and x.std() and y.std() else None
+
+
+def summarize(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per task, over all its seeds (seed None), and within each seed that has at least four
+    retrained policies (its variants: one π0, so only what was added differs)."""
+    summary = []
+    for task in sorted({p["task"] for p in points}):
+        mine = [p for p in points if p["task"] == task]
+        groups = [(None, mine)] + [(s, [p for p in mine if p["seed"] == s]) for s in sorted({p["seed"] for p in mine})]
+        summary += [
+            {"task": task, "seed": seed, "points": len(group), "pearson_log_selected": correlation(group)}
+            for seed, group in groups
+            if seed is None or len(group) >= 4
+        ]
+    return summary
+
+
+def plot(points: list[dict[str, Any]], summary: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pooled = [row for row in summary if row["seed"] is None]
+    fig, axes = plt.subplots(1, len(pooled), figsize=(3.2 * len(pooled), 3.2), squeeze=False)
+    style = {"table1_baseline": ("s", "tab:blue"), "table1_sime": ("o", "tab:orange")}
+    for ax, row in zip(axes[0], pooled):
+        for p in (p for p in points if p["task"] == row["task"]):
+            marker, color = style.get(p["source"], ("^", "tab:green"))
+            ax.plot(1 + p["selected"], p["change"], marker, color=color, alpha=0.8)
+        ax.axhline(0, color="black", linewidth=0.8)
+        ax.set_xscale("log")
+        ax.set_xlim(0.8, 600)  # one range for every task, so the panels compare
+        r = row["pearson_log_selected"]
+        ax.set_title(f"{row['task']} (all seeds: r = {r:+.2f})" if r is not None else row["task"], fontsize=9)
+        ax.set_xlabel("1 + self-collected episodes added", fontsize=8)
+    axes[0][0].set_ylabel("pi1 − pi0, held-out success", fontsize=8)
+    fig.suptitle("Table I baseline (blue), Table I SIME (orange), selection and ablation variants (green)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(OUT / "added_episodes.png", dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    points = collect_points()
+    summary = summarize(points)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "points.json").write_text(json.dumps(points, indent=2))
+    (OUT / "summary.json").write_text(json.dumps(summary, indent=2))
+    lines = ["pi1 - pi0 (held-out) against self-collected episodes added, per retrained policy (MLP)"]
+    lines += [f"{'task':<20}{'seed':>5}  {'source':<22}{'selected':>9}  {'pi0':>6}  {'pi1':>6}  {'change':>7}"]
+    lines += [
+        f"{p['task']:<20}{p['seed']:>5}  {p['source']:<22}{p['selected']:>9}  {p['pi0']:>6.3f}  {p['pi1']:>6.3f}  {p['change']:>+7.3f}"
+        for p in sorted(points, key=lambda p: (p["task"], p["seed"], p["selected"]))
+    ]
+    for row in summary:
+        r = "-" if row["pearson_log_selected"] is None else f"{row['pearson_log_selected']:+.2f}"
+        seeds = "all seeds" if row["seed"] is None else f"seed {row['seed']}"
+        lines.append(f"{row['task']}, {seeds}: Pearson r(log(1 + selected), pi1 - pi0) = {r} over {row['points']} policies")
+    (OUT / "summary.txt").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    plot(points, summary)
+
+
+if __name__ == "__main__":
+    main()
