@@ -236,7 +236,7 @@ def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
 def variant_grids(task: str, units: list[dict[str, Any]]) -> tuple[list[int], list[np.ndarray]]:
     """The variant's seeds and its (seeds, states) grids of π0, its SIME arm and Table I's
     SIME arm on the same seeds (paired: same π0, same evaluation states)."""
-    seeds = [int(s) for u in units for s in u["results"]["seeds"]]
+    seeds = [seed_of(u) for u in units]
     pi0 = np.stack([per_state(u["results"], "pi0") for u in units])
     sime = np.stack([per_state(u["results"], "sime") for u in units])
     reference = np.stack([per_state(table1_unit(task, seed)["results"], "sime") for seed in seeds])
@@ -377,7 +377,7 @@ def report() -> None:
 def training_row(task: str, variant: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     """All three arms as Table I trains them and as the training variant does, on the same
     seeds, demos and held-out states, so that every difference is paired."""
-    seeds = [int(s) for u in runs for s in u["results"]["seeds"]]
+    seeds = [seed_of(u) for u in runs]
     sources = {"table1": [table1_unit(task, seed)["results"] for seed in seeds], variant: [u["results"] for u in runs]}
     keys = [(training, arm) for training in sources for arm in ("pi0", "baseline", "sime")]
     grids = [np.stack([per_state(r, arm) for r in sources[training]]) for training, arm in keys]

@@ -21,10 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ablations import OUT as ABLATIONS
-from ablations import ROUNDS, TRAINING
-from table1 import OUT as TABLE1
-from table1 import denoiser_of, per_state
+from ablations import ROUNDS, SAME_AS_TABLE1, TRAINING, load_units
+from table1 import per_state
 
 OUT = Path(__file__).parent / "results" / "added_episodes"
 
@@ -44,16 +42,14 @@ def point(results: dict[str, Any], arm: str, source: str) -> dict[str, Any]:
 
 
 def collect_points() -> list[dict[str, Any]]:
-    """Table I's baseline and SIME arms, then every finished single-round variant's SIME arm."""
+    """Table I's baseline and SIME arms, and every finished single-round variant's SIME arm,
+    as ``ablations.load_units`` finds them (it files Table I's MLP units under ``ablation_sime``)."""
     points = []
-    for path in sorted((TABLE1 / "units").glob("*.json")):
-        results = json.loads(path.read_text())["results"]
-        if denoiser_of(results["config"]) == "mlp":
-            points += [point(results, arm, f"table1_{arm}") for arm in ("baseline", "sime")]
-    for path in sorted((ABLATIONS / "units").glob("*.json")):
-        unit = json.loads(path.read_text())
-        if unit.get("finished", True) and unit["variant"] not in (*ROUNDS, *TRAINING):
-            points.append(point(unit["results"], "sime", unit["variant"]))
+    for (_, variant), units in sorted(load_units().items()):
+        if variant == "ablation_sime":
+            points += [point(u["results"], arm, f"table1_{arm}") for u in units for arm in ("baseline", "sime")]
+        elif variant not in (*SAME_AS_TABLE1, *ROUNDS, *TRAINING):
+            points += [point(u["results"], "sime", variant) for u in units]
     return points
 
 
