@@ -76,11 +76,14 @@ RUNS = Path("runs") / "ablations"
 SIGMA = {"kind": "modal", "noise_units": "normalized"}  # Table I's exploration, σ 0.1 annealed
 
 # Variants and the paper's relative gain over π0 for them (Can-20, SIME arm; Tables III-IV).
-SELECTION: dict[str, tuple[dict[str, Any], float]] = {
+SELECTION: dict[str, tuple[dict[str, Any], float | None]] = {
     "selection_none": ({"selection": "successes", "early_stop": False}, 0.076),
     "selection_random": ({"selection": "random", "early_stop": False}, 0.021),
     "selection_sr": ({}, 0.108),  # Table I's SIME arm itself
     "selection_sr_iql": ({"intra": "iql"}, 0.116),
+    # SR < θ capped at 6 episodes (what σ 0.03 kept on Can seed 3): whether SIME's π1′ falls
+    # below π0 because it adds more episodes or because of which it adds (results/added_episodes)
+    "selection_sr_max6": ({"max_selected": 6}, None),
 }
 ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_action": ({"exploration": {"kind": "action", "action_std": 0.05}}, -0.102),
@@ -107,7 +110,7 @@ TRAINING = {
 VARIANTS = {**SELECTION, **ABLATION, **ROUNDS, **TRAINING}
 BOTH_ARMS = (*ROUNDS, *TRAINING)
 SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
-AFTER_COLLECTION = ("selection", "intra", "iql", "beta", "arms")  # early_stop is not: it cuts the collection
+AFTER_COLLECTION = ("selection", "max_selected", "intra", "iql", "beta", "arms")  # early_stop is not: it cuts the collection
 
 
 def variant_config(task: str, seed: int, variant: str) -> ImproveConfig:

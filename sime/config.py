@@ -63,6 +63,8 @@ class ImproveConfig:
         selection: inter_demo: successes of states with success rate < threshold; successes: all
             successes; random: that many successes drawn at random (the size-matched control).
         threshold: θ of inter-demo selection.
+        max_selected: keep at most this many of the inter-demo stage's episodes, drawn at random
+            (seed 0); null: all. Tells the effect of how much is added from that of what is added.
         intra: iql: intra-demo weights w = exp((V_{t+H} − V_t)/β) on the selected data.
         iql: settings of the IQL value functions (intra = iql).
         beta: β of the intra-demo weights.
@@ -98,6 +100,7 @@ class ImproveConfig:
     eval_attempts: int = 5
     selection: Selection = "inter_demo"
     threshold: float = 0.5
+    max_selected: int | None = None
     intra: IntraSelection = "none"
     iql: IQLConfig = dataclasses.field(default_factory=IQLConfig)
     beta: float = 3.0
@@ -130,6 +133,8 @@ class ImproveConfig:
             raise ValueError(f"beta must be positive, got {self.beta!r}")
         if not 0 <= self.threshold <= 1:
             raise ValueError(f"threshold must be in [0, 1], got {self.threshold!r}")
+        if self.max_selected is not None and self.max_selected < 0:
+            raise ValueError(f"max_selected must be a non-negative count or null, got {self.max_selected!r}")
         if self.early_stop and self.selection != "inter_demo":
             raise ValueError(
                 f"early_stop needs selection 'inter_demo' (it cannot change what SR < θ keeps), got {self.selection!r}"
@@ -159,9 +164,11 @@ class ImproveConfig:
 
     def selector(self, reference: Sequence[Episode], demos: Sequence[Episode] = ()) -> Selector:
         """F: the inter-demo stage named by ``selection`` (the random control is size-matched to
-        SR < θ on ``reference``); then, with ``intra="iql"``, IQL segment weights fitted on
+        SR < θ on ``reference``), capped at ``max_selected``; then, with ``intra="iql"``, IQL segment weights fitted on
         ``demos`` ∪ the selection (paper, Method, "Intra-demo selection")."""
         inter = selection.by_name(self.selection, self.threshold, reference)
+        if self.max_selected is not None:
+            inter = selection.compose(inter, selection.at_most(self.max_selected))
         if self.intra == "none":
             return inter
         return selection.compose(inter, iql_weights(demos, self.iql, horizon=self.horizon, beta=self.beta))

@@ -74,6 +74,21 @@ def random_subset(n: int, seed: int = 0) -> Selector:
     return select
 
 
+def at_most(n: int, seed: int = 0) -> Selector:
+    """Keep every episode if there are at most ``n``, else ``n`` of them drawn as :func:`random_subset` does.
+
+    ``compose(inter_demo(θ), at_most(n))`` caps how many episodes a selection adds without
+    changing which states it draws them from: it separates the amount of added data from its kind.
+    """
+    if not isinstance(n, (int, np.integer)) or n < 0:
+        raise ValueError(f"n must be a non-negative int, got {n!r}")
+
+    def select(episodes: Sequence[Episode]) -> list[Episode]:
+        return list(episodes) if len(episodes) <= n else random_subset(n, seed)(episodes)
+
+    return select
+
+
 def compose(*selectors: Selector) -> Selector:
     """Apply selectors one after another: ``compose(a, b)(eps) == b(a(eps))``."""
     if not selectors:

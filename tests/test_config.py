@@ -76,6 +76,7 @@ def configs(draw):
                 )
             ),
             "max_episode_steps": draw(st.none() | st.integers(1, 1000)),
+            "max_selected": draw(st.none() | st.integers(0, 100)),
         },
     )
 

@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 from strategies import episodes
 
 from sime import Episode
-from sime.selection import compose, inter_demo, keep_mask, random_subset, state_success_rates, successes
+from sime.selection import at_most, compose, inter_demo, keep_mask, random_subset, state_success_rates, successes
 
 batches = st.lists(episodes(max_len=2), max_size=30)
 
@@ -35,6 +35,30 @@ def test_random_subset_is_a_deterministic_subset(eps, n, seed):
     assert positions == sorted(set(positions))
 
 
+@given(batches, st.integers(0, 30), st.integers(0, 100))
+def test_at_most_caps_a_selection_without_adding_to_it(eps, n, seed):
+    kept = at_most(n, seed)(eps)
+    assert len(kept) == min(n, len(eps))
+    assert [id(e) for e in kept] == [id(e) for e in (eps if len(eps) <= n else random_subset(n, seed)(eps))]
+
+
+def test_a_capped_config_keeps_at_most_that_many_hard_successes():
+    from sime.config import ImproveConfig
+
+    def ep(state, success):
+        return Episode({"obs": np.zeros((1, 1))}, np.zeros((1, 1)), success=success, initial_state_id=state)
+
+    eps = [ep(s, s % 2 == 0) for s in range(8)] + [ep(s, False) for s in range(8)]  # 4 states at SR 0.5
+    eps += [ep(s, True) for s in range(8, 14)] + [ep(s, False) for s in range(8, 14) for _ in range(2)]  # 6 at SR 1/3
+    uncapped = ImproveConfig().selector(eps)(eps)
+    capped = ImproveConfig(max_selected=4).selector(eps)(eps)
+    assert len(uncapped) == 6 and len(capped) == 4
+    assert {id(e) for e in capped} <= {id(e) for e in uncapped}
+    assert ImproveConfig(max_selected=10).selector(eps)(eps) == uncapped
+    with pytest.raises(ValueError, match="max_selected must be a non-negative count or null, got -1"):
+        ImproveConfig(max_selected=-1)
+
+
 @given(batches)
 def test_compose_applies_in_order(eps):
     hard = inter_demo(0.5)
@@ -57,6 +81,8 @@ def test_inter_demo_on_a_known_collection():
         inter_demo(1.5)
     with pytest.raises(ValueError, match="n must be"):
         random_subset(-1)
+    with pytest.raises(ValueError, match="n must be"):
+        at_most(2.5)
 
 
 @settings(max_examples=300, deadline=None)
