@@ -80,11 +80,10 @@ def at_most(n: int, seed: int = 0) -> Selector:
     ``compose(inter_demo(θ), at_most(n))`` caps how many episodes a selection adds without
     changing which states it draws them from: it separates the amount of added data from its kind.
     """
-    if not isinstance(n, (int, np.integer)) or n < 0:
-        raise ValueError(f"n must be a non-negative int, got {n!r}")
+    subset = random_subset(n, seed)  # validates n
 
     def select(episodes: Sequence[Episode]) -> list[Episode]:
-        return list(episodes) if len(episodes) <= n else random_subset(n, seed)(episodes)
+        return list(episodes) if len(episodes) <= n else subset(episodes)
 
     return select
 
