@@ -64,7 +64,7 @@ class ImproveConfig:
             successes; random: that many successes drawn at random (the size-matched control).
         threshold: θ of inter-demo selection.
         max_selected: keep at most this many of the inter-demo stage's episodes, drawn at random
-            (seed 0); null: all. Tells the effect of how much is added from that of what is added.
+            (seed 0); null: all. Separates how much self-collected data is added from which.
         intra: iql: intra-demo weights w = exp((V_{t+H} − V_t)/β) on the selected data.
         iql: settings of the IQL value functions (intra = iql).
         beta: β of the intra-demo weights.
@@ -164,8 +164,8 @@ class ImproveConfig:
 
     def selector(self, reference: Sequence[Episode], demos: Sequence[Episode] = ()) -> Selector:
         """F: the inter-demo stage named by ``selection`` (the random control is size-matched to
-        SR < θ on ``reference``), capped at ``max_selected``; then, with ``intra="iql"``, IQL segment weights fitted on
-        ``demos`` ∪ the selection (paper, Method, "Intra-demo selection")."""
+        SR < θ on ``reference``), capped at ``max_selected``; then, with ``intra="iql"``, IQL
+        segment weights fitted on ``demos`` ∪ the selection (paper, Method, "Intra-demo selection")."""
         inter = selection.by_name(self.selection, self.threshold, reference)
         if self.max_selected is not None:
             inter = selection.compose(inter, selection.at_most(self.max_selected))
