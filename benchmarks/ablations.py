@@ -84,6 +84,9 @@ SELECTION: dict[str, tuple[dict[str, Any], float | None]] = {
     # SR < θ capped at 6 episodes (what σ 0.03 kept on Can seed 3): whether SIME's π1′ falls
     # below π0 because it adds more episodes or because of which it adds (results/added_episodes)
     "selection_sr_max6": ({"max_selected": 6}, None),
+    # the same cap at half and twice 6: how π1′ moves with the number of episodes added
+    "selection_sr_max3": ({"max_selected": 3}, None),
+    "selection_sr_max12": ({"max_selected": 12}, None),
 }
 ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_action": ({"exploration": {"kind": "action", "action_std": 0.05}}, -0.102),
