@@ -12,6 +12,12 @@ with log(1 + episodes). Reads only committed results, so it reruns in seconds:
 and writes ``results/added_episodes/{points.json,summary.json,summary.txt,added_episodes.png}``.
 A correlation over a task's seeds mixes their π0s; the variants of one seed share one (or
 a rebuild of it from the same seeds: `pi0_equals_table1` in the unit).
+
+The one controlled dose–response is the cap sweep: ``ablation_sime_rerun`` and the
+``selection_sr_max<n>`` variants of a seed train on the same rollouts and the same SR < θ
+rule, differing only in how many of the kept successes they add. Per such seed,
+``cap_sweep.{json,png}`` give each policy's success and its difference from π0 with 95 %
+bootstrap intervals over the evaluation states.
 """
 
 from __future__ import annotations
@@ -21,10 +27,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ablations import ROUNDS, SAME_AS_TABLE1, TRAINING, load_units
+from ablations import RERUN, ROUNDS, SAME_AS_TABLE1, TRAINING, load_units, seed_of
 from table1 import per_state
 
+from sime.metrics import bootstrap_means, interval
+
 OUT = Path(__file__).parent / "results" / "added_episodes"
+CAPPED = "selection_sr_max"  # prefix of the variants that cap the rerun's selection
 
 
 def point(results: dict[str, Any], arm: str, source: str) -> dict[str, Any]:
@@ -73,6 +82,71 @@ def summarize(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return summary
 
 
+def cap_sweeps() -> list[dict[str, Any]]:
+    """Per task and seed with the rerun and at least one capped variant: each policy's episodes
+    added, held-out success and difference from the π0 they share (paired over states)."""
+    by_seed: dict[tuple[str, int], list[tuple[str, dict[str, Any]]]] = {}
+    for (task, variant), units in sorted(load_units().items()):
+        if variant == RERUN or variant.startswith(CAPPED):
+            for unit in units:
+                by_seed.setdefault((task, seed_of(unit)), []).append((variant, unit["results"]))
+    sweeps = []
+    for (task, seed), runs in sorted(by_seed.items()):
+        if len(runs) < 2 or RERUN not in {variant for variant, _ in runs}:
+            continue
+        pi0 = per_state(runs[0][1], "pi0")
+        policies = []
+        for variant, results in runs:
+            pi1 = per_state(results, "sime")
+            samples = bootstrap_means([pi0[None], pi1[None]])
+            policies.append(
+                {
+                    "variant": variant,
+                    "selected": int(next(iter(results["seeds"].values()))["rounds"][1]["sime"]["selected"]),
+                    "pi1": float(pi1.mean()),
+                    "pi1_ci": list(interval(samples[:, 1])),
+                    "change_ci": list(interval(samples[:, 1] - samples[:, 0])),
+                }
+            )
+        policies.sort(key=lambda p: p["selected"])
+        sweeps.append({"task": task, "seed": seed, "pi0": float(pi0.mean()), "policies": policies})
+    return sweeps
+
+
+def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
+    lines = ["cap sweep: the rerun's rollouts and SR < 0.5 rule, only the number of kept successes added differs"]
+    for sweep in sweeps:
+        lines.append(f"{sweep['task']} seed {sweep['seed']}, pi0 {sweep['pi0']:.3f}:")
+        lines += [
+            f"  {p['variant']:<22}{p['selected']:>4} added  pi1 {p['pi1']:.3f}  minus pi0 "
+            + "[{:+.3f},{:+.3f}]".format(*p["change_ci"])
+            for p in sweep["policies"]
+        ]
+    return lines
+
+
+def plot_sweeps(sweeps: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(sweeps), figsize=(3.4 * len(sweeps), 3.2), squeeze=False, sharey=True)
+    for ax, sweep in zip(axes[0], sweeps):
+        x = [p["selected"] for p in sweep["policies"]]
+        y = np.array([p["pi1"] for p in sweep["policies"]])
+        err = np.abs(np.array([p["pi1_ci"] for p in sweep["policies"]]).T - y)
+        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label="pi1' (95% CI over states)")
+        ax.axhline(sweep["pi0"], color="black", linewidth=0.8, linestyle="--", label="pi0")
+        ax.set_title(f"{sweep['task']} seed {sweep['seed']}", fontsize=9)
+        ax.set_xlabel("kept successes added (cap)", fontsize=8)
+    axes[0][0].set_ylabel("held-out success", fontsize=8)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(OUT / "cap_sweep.png", dpi=110)
+    plt.close(fig)
+
+
 def plot(points: list[dict[str, Any]], summary: list[dict[str, Any]]) -> None:
     import matplotlib
 
@@ -115,9 +189,14 @@ def main() -> None:
         r = "-" if row["pearson_log_selected"] is None else f"{row['pearson_log_selected']:+.2f}"
         seeds = "all seeds" if row["seed"] is None else f"seed {row['seed']}"
         lines.append(f"{row['task']}, {seeds}: Pearson r(log(1 + selected), pi1 - pi0) = {r} over {row['points']} policies")
+    sweeps = cap_sweeps()
+    (OUT / "cap_sweep.json").write_text(json.dumps(sweeps, indent=2))
+    lines += sweep_lines(sweeps)
     (OUT / "summary.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot(points, summary)
+    if sweeps:
+        plot_sweeps(sweeps)
 
 
 if __name__ == "__main__":
