@@ -87,6 +87,8 @@ SELECTION: dict[str, tuple[dict[str, Any], float | None]] = {
     # the same cap at half and twice 6: how π1′ moves with the number of episodes added
     "selection_sr_max3": ({"max_selected": 3}, None),
     "selection_sr_max12": ({"max_selected": 12}, None),
+    # the cap at 6 with another draw of which 6: how much of max6's π1′ the draw decides
+    "selection_sr_max6_draw1": ({"max_selected": 6, "draw_seed": 1}, None),
 }
 ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_action": ({"exploration": {"kind": "action", "action_std": 0.05}}, -0.102),
@@ -113,7 +115,8 @@ TRAINING = {
 VARIANTS = {**SELECTION, **ABLATION, **ROUNDS, **TRAINING}
 BOTH_ARMS = (*ROUNDS, *TRAINING)
 SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
-AFTER_COLLECTION = ("selection", "max_selected", "intra", "iql", "beta", "arms")  # early_stop is not: it cuts the collection
+# early_stop is not among them: it cuts the collection
+AFTER_COLLECTION = ("selection", "max_selected", "draw_seed", "intra", "iql", "beta", "arms")
 
 
 def variant_config(task: str, seed: int, variant: str) -> ImproveConfig:

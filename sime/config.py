@@ -64,7 +64,9 @@ class ImproveConfig:
             successes; random: that many successes drawn at random (the size-matched control).
         threshold: θ of inter-demo selection.
         max_selected: keep at most this many of the inter-demo stage's episodes, drawn at random
-            (seed 0); null: all. Separates how much self-collected data is added from which.
+            (seed ``draw_seed``); null: all. Separates how much self-collected data is added from which.
+        draw_seed: seed of the random draws of selection ``random`` and of ``max_selected``: a
+            second draw of the same size tells which episodes were drawn from how many.
         intra: iql: intra-demo weights w = exp((V_{t+H} − V_t)/β) on the selected data.
         iql: settings of the IQL value functions (intra = iql).
         beta: β of the intra-demo weights.
@@ -101,6 +103,7 @@ class ImproveConfig:
     selection: Selection = "inter_demo"
     threshold: float = 0.5
     max_selected: int | None = None
+    draw_seed: int = 0
     intra: IntraSelection = "none"
     iql: IQLConfig = dataclasses.field(default_factory=IQLConfig)
     beta: float = 3.0
@@ -135,6 +138,8 @@ class ImproveConfig:
             raise ValueError(f"threshold must be in [0, 1], got {self.threshold!r}")
         if self.max_selected is not None and self.max_selected < 0:
             raise ValueError(f"max_selected must be a non-negative count or null, got {self.max_selected!r}")
+        if self.draw_seed < 0:
+            raise ValueError(f"draw_seed must be a non-negative int, got {self.draw_seed!r}")
         if self.early_stop and self.selection != "inter_demo":
             raise ValueError(
                 f"early_stop needs selection 'inter_demo' (it cannot change what SR < θ keeps), got {self.selection!r}"
@@ -166,9 +171,9 @@ class ImproveConfig:
         """F: the inter-demo stage named by ``selection`` (the random control is size-matched to
         SR < θ on ``reference``), capped at ``max_selected``; then, with ``intra="iql"``, IQL
         segment weights fitted on ``demos`` ∪ the selection (paper, Method, "Intra-demo selection")."""
-        inter = selection.by_name(self.selection, self.threshold, reference)
+        inter = selection.by_name(self.selection, self.threshold, reference, seed=self.draw_seed)
         if self.max_selected is not None:
-            inter = selection.compose(inter, selection.at_most(self.max_selected))
+            inter = selection.compose(inter, selection.at_most(self.max_selected, seed=self.draw_seed))
         if self.intra == "none":
             return inter
         return selection.compose(inter, iql_weights(demos, self.iql, horizon=self.horizon, beta=self.beta))

@@ -117,16 +117,16 @@ def cannot_be_selected(threshold: float, attempts: int) -> Callable[[int, int], 
     return stop
 
 
-def by_name(name: SelectionName, threshold: float = 0.5, reference: Sequence[Episode] = ()) -> Selector:
+def by_name(name: SelectionName, threshold: float = 0.5, reference: Sequence[Episode] = (), seed: int = 0) -> Selector:
     """The selections a run names: ``inter_demo`` (SR < θ), ``successes``, or ``random``: as many
-    successes, drawn at random, as SR < θ keeps of ``reference`` (the paper's Table III control)."""
+    successes, drawn at random (``seed``), as SR < θ keeps of ``reference`` (the paper's Table III control)."""
     if name == "inter_demo":
         return inter_demo(threshold)
     if name == "successes":
         return successes()
     if name == "random":
         matched = len(inter_demo(threshold)(reference))
-        return compose(successes(), random_subset(min(matched, len(successes()(reference))), seed=0))
+        return compose(successes(), random_subset(min(matched, len(successes()(reference))), seed))
     raise ValueError(f"selection must be one of inter_demo, successes, random; got {name!r}")
 
 

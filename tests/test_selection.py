@@ -55,8 +55,13 @@ def test_a_capped_config_keeps_at_most_that_many_hard_successes():
     assert len(uncapped) == 6 and len(capped) == 4
     assert {id(e) for e in capped} <= {id(e) for e in uncapped}
     assert ImproveConfig(max_selected=10).selector(eps)(eps) == uncapped
+    redrawn = ImproveConfig(max_selected=4, draw_seed=1).selector(eps)(eps)
+    assert len(redrawn) == 4 and {id(e) for e in redrawn} <= {id(e) for e in uncapped}
+    assert {id(e) for e in redrawn} != {id(e) for e in capped}  # another draw, not another count
     with pytest.raises(ValueError, match="max_selected must be a non-negative count or null, got -1"):
         ImproveConfig(max_selected=-1)
+    with pytest.raises(ValueError, match="draw_seed must be a non-negative int, got -2"):
+        ImproveConfig(draw_seed=-2)
 
 
 @given(batches)
