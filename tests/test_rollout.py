@@ -347,7 +347,8 @@ def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
         argv = [sys.executable, "-c", script, str(tmp_path / "config.json"), str(tmp_path / "run")]
         driver = subprocess.Popen(argv, cwd=root, stderr=err)
     try:
-        deadline = time.monotonic() + 120
+        # π0 trains and is evaluated before the arms start: minutes when other jobs share the cores
+        deadline = time.monotonic() + 600
         while len(arms := _children(driver.pid, spawned=True)) < 2 or not all(_children(arm) for arm in arms):
             assert driver.poll() is None and time.monotonic() < deadline, "the arms never started their env workers"
             time.sleep(0.2)
