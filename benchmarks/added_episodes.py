@@ -118,7 +118,7 @@ def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
     for sweep in sweeps:
         lines.append(f"{sweep['task']} seed {sweep['seed']}, pi0 {sweep['pi0']:.3f}:")
         lines += [
-            f"  {p['variant']:<22}{p['selected']:>4} added  pi1 {p['pi1']:.3f}  minus pi0 "
+            f"  {p['variant']:<25}{p['selected']:>4} added  pi1 {p['pi1']:.3f}  minus pi0 "
             + "[{:+.3f},{:+.3f}]".format(*p["change_ci"])
             for p in sweep["policies"]
         ]
