@@ -136,7 +136,7 @@ def plot_sweeps(sweeps: list[dict[str, Any]]) -> None:
         x = [p["selected"] for p in sweep["policies"]]
         y = np.array([p["pi1"] for p in sweep["policies"]])
         err = np.abs(np.array([p["pi1_ci"] for p in sweep["policies"]]).T - y)
-        ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label="pi1' (95% CI over states)")
+        ax.errorbar(x, y, yerr=err, marker="o", linestyle="none", capsize=3, label="pi1' (95% CI over states)")
         ax.axhline(sweep["pi0"], color="black", linewidth=0.8, linestyle="--", label="pi0")
         ax.set_title(f"{sweep['task']} seed {sweep['seed']}", fontsize=9)
         ax.set_xlabel("kept successes added (cap)", fontsize=8)
