@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ablations import RERUN, ROUNDS, SAME_AS_TABLE1, TRAINING, load_units, seed_of
+from ablations import RERUN, ROUNDS, SAME_AS_TABLE1, TRAINING, load_units, round1, same_pi0, seed_of
 from table1 import per_state
 
 from sime.metrics import bootstrap_means, interval
@@ -50,15 +50,15 @@ def point(results: dict[str, Any], arm: str, source: str) -> dict[str, Any]:
     }
 
 
-def collect_points() -> list[dict[str, Any]]:
+def collect_points(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """Table I's baseline and SIME arms, and every finished single-round variant's SIME arm,
     as ``ablations.load_units`` finds them (it files Table I's MLP units under ``ablation_sime``)."""
     points = []
-    for (_, variant), units in sorted(load_units().items()):
+    for (_, variant), found in sorted(units.items()):
         if variant == "ablation_sime":
-            points += [point(u["results"], arm, f"table1_{arm}") for u in units for arm in ("baseline", "sime")]
+            points += [point(u["results"], arm, f"table1_{arm}") for u in found for arm in ("baseline", "sime")]
         elif variant not in (*SAME_AS_TABLE1, *ROUNDS, *TRAINING):
-            points += [point(u["results"], "sime", variant) for u in units]
+            points += [point(u["results"], "sime", variant) for u in found]
     return points
 
 
@@ -82,27 +82,29 @@ def summarize(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return summary
 
 
-def cap_sweeps() -> list[dict[str, Any]]:
-    """Per task and seed with the rerun and at least one capped variant: each policy's episodes
-    added, held-out success and difference from the π0 they share (paired over states)."""
-    by_seed: dict[tuple[str, int], list[tuple[str, dict[str, Any]]]] = {}
-    for (task, variant), units in sorted(load_units().items()):
+def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Per task and seed with the rerun and at least one capped variant from the rerun's π0:
+    each policy's episodes added, held-out success and difference from that π0 (paired over states)."""
+    by_seed: dict[tuple[str, int], dict[str, dict[str, Any]]] = {}
+    for (task, variant), found in sorted(units.items()):
         if variant == RERUN or variant.startswith(CAPPED):
-            for unit in units:
-                by_seed.setdefault((task, seed_of(unit)), []).append((variant, unit["results"]))
+            for unit in found:
+                by_seed.setdefault((task, seed_of(unit)), {})[variant] = unit
     sweeps = []
     for (task, seed), runs in sorted(by_seed.items()):
-        if len(runs) < 2 or RERUN not in {variant for variant, _ in runs}:
+        rerun = runs.get(RERUN)
+        same = {v: u for v, u in runs.items() if same_pi0(u["results"], rerun["results"])} if rerun else {}
+        if len(same) < 2:
             continue
-        pi0 = per_state(runs[0][1], "pi0")
+        pi0 = per_state(rerun["results"], "pi0")
         policies = []
-        for variant, results in runs:
-            pi1 = per_state(results, "sime")
+        for variant, unit in same.items():
+            pi1 = per_state(unit["results"], "sime")
             samples = bootstrap_means([pi0[None], pi1[None]])
             policies.append(
                 {
                     "variant": variant,
-                    "selected": int(next(iter(results["seeds"].values()))["rounds"][1]["sime"]["selected"]),
+                    "selected": int(round1(unit)["selected"]),
                     "pi1": float(pi1.mean()),
                     "pi1_ci": list(interval(samples[:, 1])),
                     "change_ci": list(interval(samples[:, 1] - samples[:, 0])),
@@ -174,7 +176,8 @@ def plot(points: list[dict[str, Any]], summary: list[dict[str, Any]]) -> None:
 
 
 def main() -> None:
-    points = collect_points()
+    units = load_units()
+    points = collect_points(units)
     summary = summarize(points)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "points.json").write_text(json.dumps(points, indent=2))
@@ -189,7 +192,7 @@ def main() -> None:
         r = "-" if row["pearson_log_selected"] is None else f"{row['pearson_log_selected']:+.2f}"
         seeds = "all seeds" if row["seed"] is None else f"seed {row['seed']}"
         lines.append(f"{row['task']}, {seeds}: Pearson r(log(1 + selected), pi1 - pi0) = {r} over {row['points']} policies")
-    sweeps = cap_sweeps()
+    sweeps = cap_sweeps(units)
     (OUT / "cap_sweep.json").write_text(json.dumps(sweeps, indent=2))
     lines += sweep_lines(sweeps)
     (OUT / "summary.txt").write_text("\n".join(lines) + "\n")
