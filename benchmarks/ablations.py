@@ -89,6 +89,9 @@ SELECTION: dict[str, tuple[dict[str, Any], float | None]] = {
     "selection_sr_max12": ({"max_selected": 12}, None),
     # the cap at 6 with another draw of which 6: how much of max6's π1′ the draw decides
     "selection_sr_max6_draw1": ({"max_selected": 6, "draw_seed": 1}, None),
+    # the same 6 episodes retrained with other training seeds: how much of max6's π1′ training decides
+    "selection_sr_max6_retrain1": ({"max_selected": 6, "retrain_offset": 1}, None),
+    "selection_sr_max6_retrain2": ({"max_selected": 6, "retrain_offset": 2}, None),
 }
 ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_action": ({"exploration": {"kind": "action", "action_std": 0.05}}, -0.102),
@@ -101,6 +104,8 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     # Table I's SIME arm again, from a rebuilt π0: the paired reference of the variants that
     # rebuilt the same π0, and how far a rerun alone moves SIME's π1′
     "ablation_sime_rerun": ({}, 0.108),
+    # the rerun's selected data retrained with another training seed: training's share of its π1′
+    "ablation_sime_rerun_retrain1": ({"retrain_offset": 1}, None),
 }
 RERUN = "ablation_sime_rerun"
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
@@ -116,7 +121,7 @@ VARIANTS = {**SELECTION, **ABLATION, **ROUNDS, **TRAINING}
 BOTH_ARMS = (*ROUNDS, *TRAINING)
 SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
 # early_stop is not among them: it cuts the collection
-AFTER_COLLECTION = ("selection", "max_selected", "draw_seed", "intra", "iql", "beta", "arms")
+AFTER_COLLECTION = ("selection", "max_selected", "draw_seed", "retrain_offset", "intra", "iql", "beta", "arms")
 
 
 def variant_config(task: str, seed: int, variant: str) -> ImproveConfig:

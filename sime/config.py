@@ -67,6 +67,9 @@ class ImproveConfig:
             (seed ``draw_seed``); null: all. Separates how much self-collected data is added from which.
         draw_seed: seed of the random draws of selection ``random`` and of ``max_selected``: a
             second draw of the same size tells which episodes were drawn from how many.
+        retrain_offset: added to the training seed of every π_{r≥1} (its init, batches and diffusion
+            noise; not the states or noise it is evaluated with): a second offset retrains on the
+            same data, which measures how far training alone moves π_{r+1}.
         intra: iql: intra-demo weights w = exp((V_{t+H} − V_t)/β) on the selected data.
         iql: settings of the IQL value functions (intra = iql).
         beta: β of the intra-demo weights.
@@ -104,6 +107,7 @@ class ImproveConfig:
     threshold: float = 0.5
     max_selected: int | None = None
     draw_seed: int = 0
+    retrain_offset: int = 0
     intra: IntraSelection = "none"
     iql: IQLConfig = dataclasses.field(default_factory=IQLConfig)
     beta: float = 3.0
@@ -140,6 +144,8 @@ class ImproveConfig:
             raise ValueError(f"max_selected must be a non-negative count or null, got {self.max_selected!r}")
         if self.draw_seed < 0:
             raise ValueError(f"draw_seed must be a non-negative int, got {self.draw_seed!r}")
+        if self.retrain_offset < 0:
+            raise ValueError(f"retrain_offset must be a non-negative int, got {self.retrain_offset!r}")
         if self.early_stop and self.selection != "inter_demo":
             raise ValueError(
                 f"early_stop needs selection 'inter_demo' (it cannot change what SR < θ keeps), got {self.selection!r}"

@@ -138,14 +138,15 @@ class ImproveRun:
             return path
         config = DiffusionPolicyConfig.for_episodes(data, **self.config.policy)
         dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys)
-        torch.manual_seed(seed)
+        training_seed = seed + (self.config.retrain_offset if round_ > 0 else 0)
+        torch.manual_seed(training_seed)
         policy = DiffusionPolicy(config)
         if init is not None and self.config.finetune:
             policy.load_state_dict(load_policy(init).state_dict())
         train(
             policy,
             dataset,
-            dataclasses.replace(self.config.train, seed=seed, iterations=iterations),
+            dataclasses.replace(self.config.train, seed=training_seed, iterations=iterations),
             path,
             progress=self.progress,
             metadata={"task": self.config.task, **camera_metadata(data, config)},

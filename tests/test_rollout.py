@@ -17,7 +17,7 @@ pytest.importorskip("metaworld")
 
 from sime import ExplorationSampler  # noqa: E402
 from sime.config import ImproveConfig  # noqa: E402
-from sime.diffusion.train import trained_steps  # noqa: E402
+from sime.diffusion.train import load_policy, trained_steps  # noqa: E402
 from sime.envs import make_env  # noqa: E402
 from sime.envs.demos import task_from_env_args  # noqa: E402
 from sime.loop import ImproveRun, run_improve  # noqa: E402
@@ -235,6 +235,20 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="needs finetune=True"):
         ImproveRun(cfg, tmp_path, progress=False).demos_only(0)
     assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
+
+
+def test_retrain_offset_changes_only_the_retrained_policies_training_seed(tmp_path):
+    def weights(offset, seed, round_):
+        cfg = ImproveConfig(**TINY_LOOP, train=TINY_TRAIN, policy=TINY_MLP, retrain_offset=offset, seeds=(seed,))
+        run = ImproveRun(cfg, tmp_path / f"offset{offset}_seed{seed}", progress=False)
+        path = run.policy(seed, round_, "sime", run.demos(), None)
+        return torch.cat([p.flatten() for p in load_policy(path).state_dict().values()])
+
+    # Trained from scratch, π1 of seed 0 at offset 1 is π1 of training seed 1; π0 keeps seed 0.
+    assert torch.equal(weights(1, 0, 1), weights(0, 1, 1)) and not torch.equal(weights(1, 0, 1), weights(0, 0, 1))
+    assert torch.equal(weights(1, 0, 0), weights(0, 0, 0))
+    with pytest.raises(ValueError, match="retrain_offset must be a non-negative int, got -1"):
+        ImproveConfig(retrain_offset=-1)
 
 
 def test_round_0_baseline_collection_reuses_pi0_in_sample_attempts(tmp_path):
