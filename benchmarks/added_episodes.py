@@ -17,7 +17,9 @@ The one controlled dose–response is the cap sweep: ``ablation_sime_rerun`` and
 ``selection_sr_max<n>`` variants of a seed train on the same rollouts and the same SR < θ
 rule, differing only in how many of the kept successes they add. Per such seed,
 ``cap_sweep.{json,png}`` give each policy's success and its difference from π0 with 95 %
-bootstrap intervals over the evaluation states.
+bootstrap intervals over the evaluation states. Variants with ``retrain_offset`` train the
+same data with another training seed: the sweep lists each data set's π1′ side by side (how far
+training alone moves it), and the correlation above counts such a data set once.
 """
 
 from __future__ import annotations
@@ -58,8 +60,13 @@ def collect_points(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[d
         if variant == "ablation_sime":
             points += [point(u["results"], arm, f"table1_{arm}") for u in found for arm in ("baseline", "sime")]
         elif variant not in (*SAME_AS_TABLE1, *ROUNDS, *TRAINING):
-            points += [point(u["results"], "sime", variant) for u in found]
+            # a retraining repeats its data's point: the correlation counts each data set once
+            points += [point(u["results"], "sime", variant) for u in found if not retrain_offset(u)]
     return points
+
+
+def retrain_offset(unit: dict[str, Any]) -> int:
+    return unit["results"]["config"].get("retrain_offset", 0)  # units from before the field: 0
 
 
 def correlation(points: list[dict[str, Any]]) -> float | None:
@@ -87,7 +94,7 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
     each policy's episodes added, held-out success and difference from that π0 (paired over states)."""
     by_seed: dict[tuple[str, int], dict[str, dict[str, Any]]] = {}
     for (task, variant), found in sorted(units.items()):
-        if variant == RERUN or variant.startswith(CAPPED):
+        if variant.startswith((RERUN, CAPPED)):
             for unit in found:
                 by_seed.setdefault((task, seed_of(unit)), {})[variant] = unit
     sweeps = []
@@ -105,6 +112,8 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
                 {
                     "variant": variant,
                     "selected": int(round1(unit)["selected"]),
+                    "draw_seed": unit["results"]["config"].get("draw_seed", 0),
+                    "retrain_offset": retrain_offset(unit),
                     "pi1": float(pi1.mean()),
                     "pi1_ci": list(interval(samples[:, 1])),
                     "change_ci": list(interval(samples[:, 1] - samples[:, 0])),
@@ -124,7 +133,19 @@ def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
             + "[{:+.3f},{:+.3f}]".format(*p["change_ci"])
             for p in sweep["policies"]
         ]
+        lines += [
+            f"  retrained on the same {n} episodes: pi1 {', '.join(f'{v:.3f}' for v in pi1)} (range {np.ptp(pi1):.3f})"
+            for n, pi1 in retrainings(sweep["policies"])
+        ]
     return lines
+
+
+def retrainings(policies: list[dict[str, Any]]) -> list[tuple[int, list[float]]]:
+    """The π1′ of each data set (count and draw) trained more than once: training's spread alone."""
+    by_data: dict[tuple[int, int], list[float]] = {}
+    for p in policies:
+        by_data.setdefault((p["selected"], p["draw_seed"]), []).append(p["pi1"])
+    return [(n, pi1) for (n, _), pi1 in sorted(by_data.items()) if len(pi1) > 1]
 
 
 def plot_sweeps(sweeps: list[dict[str, Any]]) -> None:
@@ -135,10 +156,13 @@ def plot_sweeps(sweeps: list[dict[str, Any]]) -> None:
 
     fig, axes = plt.subplots(1, len(sweeps), figsize=(3.4 * len(sweeps), 3.2), squeeze=False, sharey=True)
     for ax, sweep in zip(axes[0], sweeps):
-        x = [p["selected"] for p in sweep["policies"]]
-        y = np.array([p["pi1"] for p in sweep["policies"]])
-        err = np.abs(np.array([p["pi1_ci"] for p in sweep["policies"]]).T - y)
-        ax.errorbar(x, y, yerr=err, marker="o", linestyle="none", capsize=3, label="pi1' (95% CI over states)")
+        for retrained, marker, label in ((False, "o", "pi1' (95% CI over states)"), (True, "x", "retrained, other seed")):
+            mine = [p for p in sweep["policies"] if bool(p["retrain_offset"]) == retrained]
+            if mine:
+                y = np.array([p["pi1"] for p in mine])
+                err = np.abs(np.array([p["pi1_ci"] for p in mine]).T - y)
+                x = [p["selected"] for p in mine]
+                ax.errorbar(x, y, yerr=err, marker=marker, linestyle="none", capsize=3, label=label)
         ax.axhline(sweep["pi0"], color="black", linewidth=0.8, linestyle="--", label="pi0")
         ax.set_title(f"{sweep['task']} seed {sweep['seed']}", fontsize=9)
         ax.set_xlabel("kept successes added (cap)", fontsize=8)
