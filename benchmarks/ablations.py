@@ -92,6 +92,7 @@ SELECTION: dict[str, tuple[dict[str, Any], float | None]] = {
     # the same 6 episodes retrained with other training seeds: how much of max6's π1′ training decides
     "selection_sr_max6_retrain1": ({"max_selected": 6, "retrain_offset": 1}, None),
     "selection_sr_max6_retrain2": ({"max_selected": 6, "retrain_offset": 2}, None),
+    "selection_sr_max6_draw1_retrain1": ({"max_selected": 6, "draw_seed": 1, "retrain_offset": 1}, None),
 }
 ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_action": ({"exploration": {"kind": "action", "action_std": 0.05}}, -0.102),
@@ -106,6 +107,7 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
     "ablation_sime_rerun": ({}, 0.108),
     # the rerun's selected data retrained with another training seed: training's share of its π1′
     "ablation_sime_rerun_retrain1": ({"retrain_offset": 1}, None),
+    "ablation_sime_rerun_retrain2": ({"retrain_offset": 2}, None),
 }
 RERUN = "ablation_sime_rerun"
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
