@@ -120,7 +120,16 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
                 }
             )
         policies.sort(key=lambda p: p["selected"])
-        sweeps.append({"task": task, "seed": seed, "pi0": float(pi0.mean()), "policies": policies})
+        outcomes = {v: per_state(u["results"], "sime") for v, u in same.items()}
+        sweeps.append(
+            {
+                "task": task,
+                "seed": seed,
+                "pi0": float(pi0.mean()),
+                "policies": policies,
+                "retrained": retrainings(policies, outcomes),
+            }
+        )
     return sweeps
 
 
@@ -129,23 +138,40 @@ def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
     for sweep in sweeps:
         lines.append(f"{sweep['task']} seed {sweep['seed']}, pi0 {sweep['pi0']:.3f}:")
         lines += [
-            f"  {p['variant']:<25}{p['selected']:>4} added  pi1 {p['pi1']:.3f}  minus pi0 "
+            f"  {p['variant']:<34}{p['selected']:>4} added  pi1 {p['pi1']:.3f}  minus pi0 "
             + "[{:+.3f},{:+.3f}]".format(*p["change_ci"])
             for p in sweep["policies"]
         ]
         lines += [
-            f"  retrained on the same {n} episodes: pi1 {', '.join(f'{v:.3f}' for v in pi1)} (range {np.ptp(pi1):.3f})"
-            for n, pi1 in retrainings(sweep["policies"])
+            f"  retrained on the same {r['selected']} episodes: pi1 {', '.join(f'{v:.3f}' for v in r['pi1'])};"
+            + " highest minus lowest {:.3f}, paired over states [{:+.3f},{:+.3f}]".format(r["range"], *r["range_ci"])
+            for r in sweep["retrained"]
         ]
     return lines
 
 
-def retrainings(policies: list[dict[str, Any]]) -> list[tuple[int, list[float]]]:
-    """The π1′ of each data set (count and draw) trained more than once: training's spread alone."""
-    by_data: dict[tuple[int, int], list[float]] = {}
+def retrainings(policies: list[dict[str, Any]], outcomes: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    """Each data set (count and draw) trained more than once: its π1′ per training seed, and the
+    highest minus the lowest with its interval over states, which holds training fixed; where
+    that interval leaves zero, a paired interval understates a single retraining's spread."""
+    by_data: dict[tuple[int, int], list[dict[str, Any]]] = {}
     for p in policies:
-        by_data.setdefault((p["selected"], p["draw_seed"]), []).append(p["pi1"])
-    return [(n, pi1) for (n, _), pi1 in sorted(by_data.items()) if len(pi1) > 1]
+        by_data.setdefault((p["selected"], p["draw_seed"]), []).append(p)
+    found = []
+    for (selected, draw_seed), same_data in sorted(by_data.items()):
+        if len(same_data) > 1:
+            low, high = (outcomes[p["variant"]] for p in sorted(same_data, key=lambda p: p["pi1"])[:: len(same_data) - 1])
+            samples = bootstrap_means([low[None], high[None]])
+            found.append(
+                {
+                    "selected": selected,
+                    "draw_seed": draw_seed,
+                    "pi1": [p["pi1"] for p in same_data],
+                    "range": float(high.mean() - low.mean()),
+                    "range_ci": list(interval(samples[:, 1] - samples[:, 0])),
+                }
+            )
+    return found
 
 
 def plot_sweeps(sweeps: list[dict[str, Any]]) -> None:
@@ -161,13 +187,13 @@ def plot_sweeps(sweeps: list[dict[str, Any]]) -> None:
             if mine:
                 y = np.array([p["pi1"] for p in mine])
                 err = np.abs(np.array([p["pi1_ci"] for p in mine]).T - y)
-                x = [p["selected"] for p in mine]
+                x = [p["selected"] + 0.3 * p["retrain_offset"] for p in mine]  # side by side, not on top
                 ax.errorbar(x, y, yerr=err, marker=marker, linestyle="none", capsize=3, label=label)
         ax.axhline(sweep["pi0"], color="black", linewidth=0.8, linestyle="--", label="pi0")
         ax.set_title(f"{sweep['task']} seed {sweep['seed']}", fontsize=9)
         ax.set_xlabel("kept successes added (cap)", fontsize=8)
+        ax.legend(fontsize=7)
     axes[0][0].set_ylabel("held-out success", fontsize=8)
-    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(OUT / "cap_sweep.png", dpi=110)
     plt.close(fig)
