@@ -147,7 +147,16 @@ def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
             + " highest minus lowest {:.3f}, paired over states [{:+.3f},{:+.3f}]".format(r["range"], *r["range_ci"])
             for r in sweep["retrained"]
         ]
+        if sweep["retrained"]:
+            sd, dof = training_sd(sweep["retrained"])
+            lines.append(f"  pooled SD of one training's pi1' on fixed data: {sd:.3f} ({dof} degrees of freedom)")
     return lines
+
+
+def training_sd(retrained: list[dict[str, Any]]) -> tuple[float, int]:
+    """The within-data-set SD of π1′ pooled over data sets, and its degrees of freedom."""
+    dof = sum(len(r["pi1"]) - 1 for r in retrained)
+    return float(np.sqrt(sum(np.var(r["pi1"], ddof=1) * (len(r["pi1"]) - 1) for r in retrained) / dof)), dof
 
 
 def retrainings(policies: list[dict[str, Any]], outcomes: dict[str, np.ndarray]) -> list[dict[str, Any]]:
