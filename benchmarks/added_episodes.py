@@ -149,7 +149,7 @@ def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
         ]
         if sweep["retrained"]:
             sd, dof = training_sd(sweep["retrained"])
-            lines.append(f"  pooled SD of one training's pi1' on fixed data: {sd:.3f} ({dof} degrees of freedom)")
+            lines.append(f"  pooled SD of one training's pi1' on fixed data: {sd:.3f} ({dof} d.f.)")
     return lines
 
 
