@@ -169,7 +169,8 @@ def retrainings(policies: list[dict[str, Any]], outcomes: dict[str, np.ndarray])
     found = []
     for (selected, draw_seed), same_data in sorted(by_data.items()):
         if len(same_data) > 1:
-            low, high = (outcomes[p["variant"]] for p in sorted(same_data, key=lambda p: p["pi1"])[:: len(same_data) - 1])
+            ordered = sorted(same_data, key=lambda p: p["pi1"])
+            low, high = outcomes[ordered[0]["variant"]], outcomes[ordered[-1]["variant"]]
             samples = bootstrap_means([low[None], high[None]])
             found.append(
                 {
