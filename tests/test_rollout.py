@@ -252,7 +252,6 @@ def test_retrain_offset_changes_only_the_retrained_policies_training_seed(tmp_pa
 
 
 def test_round_0_baseline_collection_reuses_pi0_in_sample_attempts(tmp_path):
-    from sime.diffusion.train import load_policy
     from sime.selection import cannot_be_selected
 
     cfg = ImproveConfig(
@@ -394,7 +393,6 @@ def test_early_stopped_cuts_each_state_where_a_collection_would():
 
 
 def test_improve_runs_on_camera_images_end_to_end(tmp_path):
-    from sime.diffusion.train import load_policy
     from sime.protocol import paper_config
 
     assert paper_config("reach-v3", {"cameras": ["corner"]}).exploration.noise_scale == 0.5  # the released image σ
