@@ -104,9 +104,9 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
         if len(same) < 2:
             continue
         pi0 = per_state(rerun["results"], "pi0")
-        policies = []
+        policies, outcomes = [], {}
         for variant, unit in same.items():
-            pi1 = per_state(unit["results"], "sime")
+            pi1 = outcomes[variant] = per_state(unit["results"], "sime")
             samples = bootstrap_means([pi0[None], pi1[None]])
             policies.append(
                 {
@@ -120,7 +120,6 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
                 }
             )
         policies.sort(key=lambda p: p["selected"])
-        outcomes = {v: per_state(u["results"], "sime") for v, u in same.items()}
         sweeps.append(
             {
                 "task": task,

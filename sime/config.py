@@ -142,10 +142,9 @@ class ImproveConfig:
             raise ValueError(f"threshold must be in [0, 1], got {self.threshold!r}")
         if self.max_selected is not None and self.max_selected < 0:
             raise ValueError(f"max_selected must be a non-negative count or null, got {self.max_selected!r}")
-        if self.draw_seed < 0:
-            raise ValueError(f"draw_seed must be a non-negative int, got {self.draw_seed!r}")
-        if self.retrain_offset < 0:
-            raise ValueError(f"retrain_offset must be a non-negative int, got {self.retrain_offset!r}")
+        for name in ("draw_seed", "retrain_offset"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be a non-negative int, got {getattr(self, name)!r}")
         if self.early_stop and self.selection != "inter_demo":
             raise ValueError(
                 f"early_stop needs selection 'inter_demo' (it cannot change what SR < θ keeps), got {self.selection!r}"

@@ -245,7 +245,8 @@ def test_retrain_offset_changes_only_the_retrained_policies_training_seed(tmp_pa
         return torch.cat([p.flatten() for p in load_policy(path).state_dict().values()])
 
     # Trained from scratch, π1 of seed 0 at offset 1 is π1 of training seed 1; π0 keeps seed 0.
-    assert torch.equal(weights(1, 0, 1), weights(0, 1, 1)) and not torch.equal(weights(1, 0, 1), weights(0, 0, 1))
+    retrained = weights(1, 0, 1)
+    assert torch.equal(retrained, weights(0, 1, 1)) and not torch.equal(retrained, weights(0, 0, 1))
     assert torch.equal(weights(1, 0, 0), weights(0, 0, 0))
     with pytest.raises(ValueError, match="retrain_offset must be a non-negative int, got -1"):
         ImproveConfig(retrain_offset=-1)
