@@ -19,7 +19,9 @@ rule, differing only in how many of the kept successes they add. Per such seed,
 ``cap_sweep.{json,png}`` give each policy's success and its difference from π0 with 95 %
 bootstrap intervals over the evaluation states. Variants with ``retrain_offset`` train the
 same data with another training seed: the sweep lists each data set's π1′ side by side (how far
-training alone moves it), and the correlation above counts such a data set once.
+training alone moves it), pools one training's SD over the task's seeds, and gives each data set's
+mean over its trainings with intervals that count that training noise (``data_sets``); the
+correlation above counts such a data set once.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import numpy as np
 from ablations import RERUN, ROUNDS, SAME_AS_TABLE1, TRAINING, load_units, round1, same_pi0, seed_of
 from table1 import per_state
 
-from sime.metrics import bootstrap_means, interval
+from sime.metrics import bootstrap_means, interval, pooled_within_sd
 
 OUT = Path(__file__).parent / "results" / "added_episodes"
 CAPPED = "selection_sr_max"  # prefix of the variants that cap the rerun's selection
@@ -97,7 +99,7 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
         if variant.startswith((RERUN, CAPPED)):
             for unit in found:
                 by_seed.setdefault((task, seed_of(unit)), {})[variant] = unit
-    sweeps = []
+    sweeps: list[tuple[dict[str, Any], dict[str, np.ndarray], np.ndarray]] = []
     for (task, seed), runs in sorted(by_seed.items()):
         rerun = runs.get(RERUN)
         same = {v: u for v, u in runs.items() if same_pi0(u["results"], rerun["results"])} if rerun else {}
@@ -120,16 +122,14 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
                 }
             )
         policies.sort(key=lambda p: p["selected"])
-        sweeps.append(
-            {
-                "task": task,
-                "seed": seed,
-                "pi0": float(pi0.mean()),
-                "policies": policies,
-                "retrained": retrainings(policies, outcomes),
-            }
-        )
-    return sweeps
+        sweep = {"task": task, "seed": seed, "pi0": float(pi0.mean()), "policies": policies}
+        sweeps.append((sweep | {"retrained": retrainings(policies, outcomes)}, outcomes, pi0))
+    for sweep, outcomes, pi0 in sweeps:  # one training's SD, pooled over the task's seeds
+        retrained = [r for other, _, _ in sweeps if other["task"] == sweep["task"] for r in other["retrained"]]
+        if retrained:
+            sweep["training_sd"], sweep["training_sd_dof"] = training_sd(retrained)
+            sweep["data_sets"] = data_set_means(sweep["policies"], outcomes, pi0, sweep["training_sd"])
+    return [sweep for sweep, _, _ in sweeps]
 
 
 def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
@@ -146,27 +146,68 @@ def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
             + " highest minus lowest {:.3f}, paired over states [{:+.3f},{:+.3f}]".format(r["range"], *r["range_ci"])
             for r in sweep["retrained"]
         ]
-        if sweep["retrained"]:
-            sd, dof = training_sd(sweep["retrained"])
-            lines.append(f"  pooled SD of one training's pi1' on fixed data: {sd:.3f} ({dof} d.f.)")
+        if "data_sets" in sweep:
+            lines.append(
+                f"  pooled SD of one training's pi1' on fixed data ({sweep['task']}, all seeds): "
+                f"{sweep['training_sd']:.3f} ({sweep['training_sd_dof']} d.f.); each data set over its trainings, "
+                "95% CI over states and training noise:"
+            )
+            lines += [
+                f"    {d['selected']:>3} added, draw {d['draw_seed']}, {d['trainings']} training(s): pi1 {d['pi1_mean']:.3f} "
+                + "minus pi0 [{:+.3f},{:+.3f}]  minus the rerun's data [{:+.3f},{:+.3f}]".format(
+                    *d["minus_pi0_ci"], *d["minus_rerun_data_ci"]
+                )
+                for d in sweep["data_sets"]
+            ]
     return lines
 
 
 def training_sd(retrained: list[dict[str, Any]]) -> tuple[float, int]:
     """The within-data-set SD of π1′ pooled over data sets, and its degrees of freedom."""
-    dof = sum(len(r["pi1"]) - 1 for r in retrained)
-    return float(np.sqrt(sum(np.var(r["pi1"], ddof=1) * (len(r["pi1"]) - 1) for r in retrained) / dof)), dof
+    return pooled_within_sd([r["pi1"] for r in retrained]), sum(len(r["pi1"]) - 1 for r in retrained)
+
+
+def by_data(policies: list[dict[str, Any]]) -> dict[tuple[int, int], list[dict[str, Any]]]:
+    """A sweep's policies by data set: (episodes added, draw seed); more than one is a retraining."""
+    found: dict[tuple[int, int], list[dict[str, Any]]] = {}
+    for p in policies:
+        found.setdefault((p["selected"], p["draw_seed"]), []).append(p)
+    return dict(sorted(found.items()))
+
+
+def data_set_means(
+    policies: list[dict[str, Any]], outcomes: dict[str, np.ndarray], pi0: np.ndarray, sd: float
+) -> list[dict[str, Any]]:
+    """Each data set's π1′ averaged over its trainings, against π0 and against the rerun's data
+    set, with 95 % intervals that count training noise as well as states: the states are
+    resampled (paired), and each policy mean, π0's included, gets a normal draw of SD sd/√n for
+    its n trainings, sd being the pooled SD of one training on fixed data (training_sd)."""
+    groups = by_data(policies)
+    grids = [np.mean([outcomes[p["variant"]] for p in same], axis=0) for same in groups.values()]
+    trainings = np.array([1] + [len(same) for same in groups.values()])
+    samples = bootstrap_means([pi0[None], *(g[None] for g in grids)])
+    samples += np.random.default_rng(0).normal(size=samples.shape) * sd / np.sqrt(trainings)
+    rerun = next(i for i, same in enumerate(groups.values(), 1) if any(p["variant"] == RERUN for p in same))
+    return [
+        {
+            "selected": selected,
+            "draw_seed": draw_seed,
+            "trainings": int(trainings[i]),
+            "pi1_mean": float(grids[i - 1].mean()),
+            "pi1_ci": list(interval(samples[:, i])),
+            "minus_pi0_ci": list(interval(samples[:, i] - samples[:, 0])),
+            "minus_rerun_data_ci": list(interval(samples[:, i] - samples[:, rerun])),
+        }
+        for i, (selected, draw_seed) in enumerate(groups, 1)
+    ]
 
 
 def retrainings(policies: list[dict[str, Any]], outcomes: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     """Each data set (count and draw) trained more than once: its π1′ per training seed, and the
     highest minus the lowest with its interval over states, which holds training fixed; where
     that interval leaves zero, a paired interval understates a single retraining's spread."""
-    by_data: dict[tuple[int, int], list[dict[str, Any]]] = {}
-    for p in policies:
-        by_data.setdefault((p["selected"], p["draw_seed"]), []).append(p)
     found = []
-    for (selected, draw_seed), same_data in sorted(by_data.items()):
+    for (selected, draw_seed), same_data in by_data(policies).items():
         if len(same_data) > 1:
             ordered = sorted(same_data, key=lambda p: p["pi1"])
             low, high = outcomes[ordered[0]["variant"]], outcomes[ordered[-1]["variant"]]
