@@ -64,10 +64,10 @@ from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
 from table1 import denoiser_of, per_state, signed, success_per_state, unit_config, wall_clock, with_ci
 
-from sime.config import ImproveConfig
+from sime.config import ImproveConfig, from_dict
 from sime.diffusion.train import checkpoint_metadata
 from sime.loop import run_improve
-from sime.metrics import average_gain_bootstrap, bootstrap_means, interval
+from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd
 from sime.protocol import merge
 
 HERE = Path(__file__).parent
@@ -249,6 +249,31 @@ def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
     return units
 
 
+def training_sds(units: dict[tuple[str, str], list[dict[str, Any]]]) -> dict[str, tuple[float, int]]:
+    """Per task, the SD of one training's SIME π1′ on fixed data and its degrees of freedom,
+    pooled over the data sets trained more than once: units of one seed and one π0 whose
+    configs differ only in ``retrain_offset``."""
+    found: dict[tuple[str, ...], dict[int, float]] = {}
+    for (task, _), runs in units.items():
+        for unit in runs:
+            config = from_dict(ImproveConfig, unit["results"]["config"]).to_dict()
+            config.pop("retrain_offset")
+            pi0 = str(per_state(unit["results"], "pi0").tolist())
+            key = (task, json.dumps(config, sort_keys=True), pi0)
+            found.setdefault(key, {})[id(unit)] = float(per_state(unit["results"], "sime").mean())
+    groups: dict[str, list[list[float]]] = {}
+    for (task, *_), trained in found.items():
+        if len(trained) > 1:  # Table I's units sit under two variant names: id() counts each once
+            groups.setdefault(task, []).append(list(trained.values()))
+    return {task: (pooled_within_sd(g), sum(len(v) - 1 for v in g)) for task, g in groups.items()}
+
+
+def with_training_noise(differences: np.ndarray, sd: float) -> np.ndarray:
+    """Bootstrap differences between two single trainings, widened by the training noise a
+    paired interval over states leaves out: a normal draw of SD sd·√2."""
+    return differences + np.random.default_rng(0).normal(size=differences.shape) * sd * np.sqrt(2)
+
+
 def variant_grids(task: str, units: list[dict[str, Any]]) -> tuple[list[int], list[np.ndarray]]:
     """The variant's seeds and its (seeds, states) grids of π0, its SIME arm and Table I's
     SIME arm on the same seeds (paired: same π0, same evaluation states)."""
@@ -275,10 +300,17 @@ def same_pi0_reruns(units: list[dict[str, Any]], reruns: list[dict[str, Any]]) -
 
 
 def variant_row(
-    task: str, variant: str, units: list[dict[str, Any]], paper: float | None, reruns: list[dict[str, Any]]
+    task: str,
+    variant: str,
+    units: list[dict[str, Any]],
+    paper: float | None,
+    reruns: list[dict[str, Any]],
+    sd: float | None = None,
 ) -> dict[str, Any]:
     """One variant's row, with Table I's SIME arm on the same seeds beside it, since variants
-    may have run on fewer seeds than Table I, and the SIME rerun from the same π0 where there is one."""
+    may have run on fewer seeds than Table I, and the SIME rerun from the same π0 where there is one.
+    With one seed and the task's training SD ``sd``, each difference also gets an interval
+    that counts training noise (with more seeds the bootstrap over seeds already does)."""
     seeds, (pi0, sime, reference) = variant_grids(task, units)
     matches = same_pi0_reruns(units, reruns)
     rerun = [np.stack([per_state(m["results"], "sime") for m in matches])] if matches else []
@@ -302,6 +334,11 @@ def variant_row(
     if rerun:
         row["rerun_sime_same_pi0"] = float(rerun[0].mean())
         row["minus_rerun_sime_ci"] = list(interval(boot[:, 1] - boot[:, 3]))
+    if sd is not None and len(seeds) == 1:
+        row["training_sd"] = sd
+        for name, other in (("minus_table1_sime", 2), ("minus_rerun_sime", 3)):
+            if other < boot.shape[1]:
+                row[f"{name}_with_training_ci"] = list(interval(with_training_noise(boot[:, 1] - boot[:, other], sd)))
     return row
 
 
@@ -345,9 +382,17 @@ def table1_unit(task: str, seed: int) -> dict[str, Any]:
 
 def report() -> None:
     units = load_units()
+    sds = training_sds(units)
     for table, variants in (("selection", SELECTION), ("ablation", ABLATION)):
         rows = [
-            variant_row(task, variant, units[(task, variant)], variants[variant][1], units.get((task, RERUN), []))
+            variant_row(
+                task,
+                variant,
+                units[(task, variant)],
+                variants[variant][1],
+                units.get((task, RERUN), []),
+                sds.get(task, (None, 0))[0],
+            )
             for task, variant in sorted(units)
             if variant in variants
         ]
@@ -361,8 +406,8 @@ def report() -> None:
         lines = [
             f"{table} table, SIME arm pi1' on held-out states (95% bootstrap CI over seeds and states); paper: Can-20",
             f"{'task':<20}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}  "
-            f"{'Table I SIME, same seeds':>24}  {'difference CI':>16}  {'rerun SIME, same pi0':>20}  {'difference CI':>16}  "
-            "selected  collection success",
+            f"{'Table I SIME, same seeds':>24}  {'difference CI':>16}  {'+ training':>16}  {'rerun SIME, same pi0':>20}  "
+            f"{'difference CI':>16}  {'+ training':>16}  selected  collection success",
         ]
         for r in rows:
             gain = f"{r['sime_gain'] * 100:+.1f}%" if r["sime_gain"] is not None else "-"
@@ -373,11 +418,21 @@ def report() -> None:
                 if "rerun_sime_same_pi0" in r
                 else ("-", "-")
             )
+            wide, rerun_wide = (
+                signed(r[key]) if key in r else "-"
+                for key in ("minus_table1_sime_with_training_ci", "minus_rerun_sime_with_training_ci")
+            )
             lines.append(
                 f"{r['task']:<20}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}  "
-                f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {rerun:>20}  {rerun_diff:>16}  {r['selected']}  "
-                + " ".join(f"{c:.2f}" for c in r["collect_success"])
+                f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {wide:>16}  {rerun:>20}  {rerun_diff:>16}  "
+                f"{rerun_wide:>16}  {r['selected']}  " + " ".join(f"{c:.2f}" for c in r["collect_success"])
             )
+        lines += [
+            f"+ training: a one-seed difference's interval widened by two single trainings' noise, SD {sd:.3f} x sqrt 2 "
+            f"for {task} ({dof} d.f., from the variants that retrain one data set: retrain_offset); '-' where "
+            "not measured or where the row's seeds are resampled"
+            for task, (sd, dof) in sorted(sds.items())
+        ]
         lines += [average_line(r) for r in averages]
         (OUT / f"{table}.txt").write_text("\n".join(lines) + "\n")
         print("\n".join(lines))
