@@ -31,10 +31,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ablations import RERUN, ROUNDS, SAME_AS_TABLE1, TRAINING, load_units, round1, same_pi0, seed_of
+from ablations import RERUN, ROUNDS, SAME_AS_TABLE1, TRAINING, load_units, round1, same_pi0, seed_of, training_sds
 from table1 import per_state
 
-from sime.metrics import bootstrap_means, interval, pooled_within_sd
+from sime.metrics import bootstrap_means, interval
 
 OUT = Path(__file__).parent / "results" / "added_episodes"
 CAPPED = "selection_sr_max"  # prefix of the variants that cap the rerun's selection
@@ -99,7 +99,7 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
         if variant.startswith((RERUN, CAPPED)):
             for unit in found:
                 by_seed.setdefault((task, seed_of(unit)), {})[variant] = unit
-    sweeps: list[tuple[dict[str, Any], dict[str, np.ndarray], np.ndarray]] = []
+    sds, sweeps = training_sds(units), []
     for (task, seed), runs in sorted(by_seed.items()):
         rerun = runs.get(RERUN)
         same = {v: u for v, u in runs.items() if same_pi0(u["results"], rerun["results"])} if rerun else {}
@@ -123,13 +123,12 @@ def cap_sweeps(units: dict[tuple[str, str], list[dict[str, Any]]]) -> list[dict[
             )
         policies.sort(key=lambda p: p["selected"])
         sweep = {"task": task, "seed": seed, "pi0": float(pi0.mean()), "policies": policies}
-        sweeps.append((sweep | {"retrained": retrainings(policies, outcomes)}, outcomes, pi0))
-    for sweep, outcomes, pi0 in sweeps:  # one training's SD, pooled over the task's seeds
-        retrained = [r for other, _, _ in sweeps if other["task"] == sweep["task"] for r in other["retrained"]]
-        if retrained:
-            sweep["training_sd"], sweep["training_sd_dof"] = training_sd(retrained)
-            sweep["data_sets"] = data_set_means(sweep["policies"], outcomes, pi0, sweep["training_sd"])
-    return [sweep for sweep, _, _ in sweeps]
+        sweep["retrained"] = retrainings(policies, outcomes)
+        if task in sds:  # one training's SD, pooled over the task's seeds
+            sweep["training_sd"], sweep["training_sd_dof"] = sds[task]
+            sweep["data_sets"] = data_set_means(policies, outcomes, pi0, sds[task][0])
+        sweeps.append(sweep)
+    return sweeps
 
 
 def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
@@ -162,11 +161,6 @@ def sweep_lines(sweeps: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def training_sd(retrained: list[dict[str, Any]]) -> tuple[float, int]:
-    """The within-data-set SD of π1′ pooled over data sets, and its degrees of freedom."""
-    return pooled_within_sd([r["pi1"] for r in retrained]), sum(len(r["pi1"]) - 1 for r in retrained)
-
-
 def by_data(policies: list[dict[str, Any]]) -> dict[tuple[int, int], list[dict[str, Any]]]:
     """A sweep's policies by data set: (episodes added, draw seed); more than one is a retraining."""
     found: dict[tuple[int, int], list[dict[str, Any]]] = {}
@@ -181,7 +175,7 @@ def data_set_means(
     """Each data set's π1′ averaged over its trainings, against π0 and against the rerun's data
     set, with 95 % intervals that count training noise as well as states: the states are
     resampled (paired), and each policy mean, π0's included, gets a normal draw of SD sd/√n for
-    its n trainings, sd being the pooled SD of one training on fixed data (training_sd)."""
+    its n trainings, sd being the pooled SD of one training on fixed data (``ablations.training_sds``)."""
     groups = by_data(policies)
     grids = [np.mean([outcomes[p["variant"]] for p in same], axis=0) for same in groups.values()]
     trainings = np.array([1] + [len(same) for same in groups.values()])
