@@ -284,6 +284,30 @@ def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[s
     return parts
 
 
+def difficulty_over_tasks(grids: list[list[np.ndarray]], threshold: float = 0.5) -> dict[str, Any]:
+    """SIME − baseline on the states π0 solves < ``threshold`` and on the rest (as
+    :func:`by_pi0_difficulty` splits one task), averaged over tasks with equal weight, each task's
+    seeds and states resampled on its own as the average increment's are: one task's hard
+    states are too few to separate the arms, and this asks whether the hard-state gains that
+    the task rows show hold across tasks."""
+    out: dict[str, Any] = {"threshold": threshold}
+    for name, hard in (("hard", True), ("easy", False)):
+        points, boots, states = [], [], []
+        for i, g in enumerate(grids):
+            mask = (g[0] < threshold) == hard
+            boot = bootstrap_means(g, seed=i, mask=mask)
+            points.append(float(g[2][mask].mean() - g[1][mask].mean()))
+            boots.append(boot[:, 2] - boot[:, 1])
+            states.append(int(mask.sum()))
+        diff = np.mean(boots, axis=0)
+        out[name] = {
+            "state_seeds": states,
+            "sime_minus_baseline": float(np.mean(points)),
+            "sime_minus_baseline_ci": list(interval(diff[~np.isnan(diff)])),
+        }
+    return out
+
+
 def arm_grids(units: list[dict[str, Any]], in_sample: bool = False) -> list[np.ndarray]:
     """Per arm, the (seeds, states) array of held-out (or in-sample) per-state success rates."""
     return [np.stack([per_state(u["results"], arm, in_sample) for u in units]) for arm in ARMS]
@@ -365,6 +389,10 @@ def report() -> str:
     strong = [i for i in main if records[i]["pi0"] >= MIN_PI0]
     if strong != main:
         average[STRONG_PI0] = average_increment([records[i] for i in strong], [grids[i] for i in strong])
+    average["by_pi0_difficulty"] = {
+        "tasks": [records[i]["task"] for i in strong],
+        **difficulty_over_tasks([grids[i] for i in strong]),
+    }
     (OUT / "average.json").write_text(json.dumps(average, indent=2))
     text = table_text(records, average)
     (OUT / "table.txt").write_text(text + "\n")
@@ -427,6 +455,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
     if STRONG_PI0 in average:
         part = average[STRONG_PI0]
         lines.append(average_line(part, f"over the {len(part['tasks'])} whose pi0 >= {MIN_PI0}"))
+    lines.append(difficulty_over_tasks_line(average["by_pi0_difficulty"]))
     if "units_for_paper_gap" in average:
         lines.append(
             f"spread of a unit's (SIME - baseline) / pi0 around its task's mean: sd {average['unit_rel_diff_sd'] * 100:.1f} "
@@ -495,6 +524,20 @@ def difficulty_line(task: str, parts: dict[str, Any]) -> str:
     if "every_seed" in parts:
         line += f"; on the {parts['every_seed']['states']} state-seeds hard for every seed's pi0 {part('every_seed')}"
     return line
+
+
+def difficulty_over_tasks_line(parts: dict[str, Any]) -> str:
+    """One table line of :func:`difficulty_over_tasks`."""
+    cells = {
+        name: "{:+.3f} [{:+.3f},{:+.3f}] ({} state-seeds)".format(
+            parts[name]["sime_minus_baseline"], *parts[name]["sime_minus_baseline_ci"], sum(parts[name]["state_seeds"])
+        )
+        for name in ("hard", "easy")
+    }
+    return (
+        f"SIME - baseline averaged over the {len(parts['tasks'])} tasks {parts['tasks']}: on states pi0 solves "
+        f"< {parts['threshold']} {cells['hard']}; on the others {cells['easy']}"
+    )
 
 
 def plot(records: list[dict[str, Any]]) -> None:
