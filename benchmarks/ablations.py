@@ -268,10 +268,15 @@ def training_sds(units: dict[tuple[str, str], list[dict[str, Any]]]) -> dict[str
     return {task: (pooled_within_sd(g), sum(len(v) - 1 for v in g)) for task, g in groups.items()}
 
 
+def training_noise(shape: tuple[int, ...], scale: float | np.ndarray) -> np.ndarray:
+    """Seeded normal draws of SD ``scale`` (broadcast over ``shape``): the training noise that a
+    paired bootstrap over states leaves out, to add to its samples."""
+    return np.random.default_rng(0).normal(size=shape) * scale
+
+
 def with_training_noise(differences: np.ndarray, sd: float) -> np.ndarray:
-    """Bootstrap differences between two single trainings, widened by the training noise a
-    paired interval over states leaves out: a normal draw of SD sd·√2."""
-    return differences + np.random.default_rng(0).normal(size=differences.shape) * sd * np.sqrt(2)
+    """Bootstrap differences between two single trainings, widened by a normal draw of SD sd·√2."""
+    return differences + training_noise(differences.shape, sd * np.sqrt(2))
 
 
 def variant_grids(task: str, units: list[dict[str, Any]]) -> tuple[list[int], list[np.ndarray]]:

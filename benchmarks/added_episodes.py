@@ -31,7 +31,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from ablations import RERUN, ROUNDS, SAME_AS_TABLE1, TRAINING, load_units, round1, same_pi0, seed_of, training_sds
+from ablations import (
+    RERUN,
+    ROUNDS,
+    SAME_AS_TABLE1,
+    TRAINING,
+    load_units,
+    round1,
+    same_pi0,
+    seed_of,
+    training_noise,
+    training_sds,
+)
 from table1 import per_state
 
 from sime.metrics import bootstrap_means, interval
@@ -180,7 +191,7 @@ def data_set_means(
     grids = [np.mean([outcomes[p["variant"]] for p in same], axis=0) for same in groups.values()]
     trainings = np.array([1] + [len(same) for same in groups.values()])
     samples = bootstrap_means([pi0[None], *(g[None] for g in grids)])
-    samples += np.random.default_rng(0).normal(size=samples.shape) * sd / np.sqrt(trainings)
+    samples += training_noise(samples.shape, sd / np.sqrt(trainings))
     rerun = next(i for i, same in enumerate(groups.values(), 1) if any(p["variant"] == RERUN for p in same))
     return [
         {
