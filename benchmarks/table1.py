@@ -18,6 +18,7 @@ evaluation states only, not training noise: compare π0 across seeds for that.
     OMP_NUM_THREADS=1 python benchmarks/table1.py Can --seed 1 --parallel-arms  # its arms on 2 cores
     OMP_NUM_THREADS=2 python benchmarks/table1.py Can --seed 0 --denoiser unet --parallel-arms
     OMP_NUM_THREADS=2 python benchmarks/table1.py Can --seed 0 --denoiser unet --demos-only   # its control
+    OMP_NUM_THREADS=1 python benchmarks/table1.py Lift --seed 0 --demos 5     # a row of its own, off the average
     python benchmarks/table1.py --report
 
 A fine-tuning unit's arms train more steps than π0 had, which alone can move success;
@@ -107,16 +108,27 @@ TASKS: dict[str, dict[str, Any]] = {
 }
 
 
-def unit_config(task: str, seed: int, denoiser: str = "mlp") -> ImproveConfig:
-    """The config of the (task, seed) unit with ``denoiser``."""
+def unit_config(task: str, seed: int, denoiser: str = "mlp", demos: int | None = None) -> ImproveConfig:
+    """The config of the (task, seed) unit with ``denoiser``, on ``demos`` demonstrations
+    (None: the protocol's count for the task, the table's main rows)."""
     if task not in TASKS:
         raise SystemExit(f"unknown task {task!r}; Table I runs {sorted(TASKS)}")
-    return paper_config(task, {**COMMON, **DENOISERS[denoiser], **TASKS[task], "seeds": [seed]})
+    if demos is not None and demos < 1:
+        raise SystemExit(f"--demos must be a positive count, got {demos}")
+    count = {} if demos is None else {"demos": demos}
+    return paper_config(task, {**COMMON, **DENOISERS[denoiser], **TASKS[task], **count, "seeds": [seed]})
 
 
-def unit_name(task: str, seed: int, denoiser: str = "mlp") -> str:
-    """The unit's run folder and results file name; MLP units, the table's main rows, keep the bare task."""
-    return f"{task}_seed{seed}" if denoiser == "mlp" else f"{task}-{denoiser}_seed{seed}"
+def default_demos(task: str) -> int:
+    """The protocol's demonstration count for ``task``: the main rows' (paper: Lift-10, Can-20, Square-20)."""
+    return unit_config(task, 0).demos
+
+
+def unit_name(task: str, seed: int, denoiser: str = "mlp", demos: int | None = None) -> str:
+    """The unit's run folder and results file name; MLP units on the protocol's demos, the
+    table's main rows, keep the bare task."""
+    count = "" if demos in (None, default_demos(task)) else f"-{demos}demos"
+    return f"{task}{count}_seed{seed}" if denoiser == "mlp" else f"{task}{count}-{denoiser}_seed{seed}"
 
 
 @contextmanager
@@ -143,16 +155,16 @@ def wall_clock(run: Path, name: str = "wall_s") -> Iterator[list[float]]:
         mark.unlink()
 
 
-def run_demos_only(task: str, seed: int, denoiser: str) -> Path:
+def run_demos_only(task: str, seed: int, denoiser: str, demos: int | None = None) -> Path:
     """Add the retraining control (:meth:`sime.loop.ImproveRun.demos_only`) to a finished
     fine-tuning unit: its round-1 policy fine-tuned on the demos alone, evaluated on the same
     held-out states, written into the unit's results file as ``demos_only``."""
-    name = unit_name(task, seed, denoiser)
+    name = unit_name(task, seed, denoiser, demos)
     out, run = OUT / "units" / f"{name}.json", RUNS / name
     if not out.exists():
         raise SystemExit(f"{out} does not exist: run the unit first (same command without --demos-only)")
     with wall_clock(run, "demos_only_wall_s") as sessions:
-        evaluation = ImproveRun(unit_config(task, seed, denoiser), run).demos_only(seed)
+        evaluation = ImproveRun(unit_config(task, seed, denoiser, demos), run).demos_only(seed)
     unit = json.loads(out.read_text())
     unit.update(demos_only=evaluation, demos_only_wall_s=sessions)
     out.write_text(json.dumps(unit, indent=2))
@@ -164,14 +176,15 @@ def denoiser_of(config: dict[str, Any]) -> str:
     return config["policy"].get("denoiser", "unet")
 
 
-def run_unit(task: str, seed: int, parallel_arms: bool = False, denoiser: str = "mlp") -> Path:
+def run_unit(task: str, seed: int, parallel_arms: bool = False, denoiser: str = "mlp", demos: int | None = None) -> Path:
     """Run (or resume) one unit; on success write its results and total wall time.
     ``parallel_arms`` plays the baseline and SIME arms in a process each (same results)."""
-    run = RUNS / unit_name(task, seed, denoiser)
+    name = unit_name(task, seed, denoiser, demos)
+    run = RUNS / name
     run.mkdir(parents=True, exist_ok=True)
     with wall_clock(run) as sessions:
-        results = run_improve(unit_config(task, seed, denoiser), run, parallel_arms=parallel_arms)
-    out = OUT / "units" / f"{unit_name(task, seed, denoiser)}.json"
+        results = run_improve(unit_config(task, seed, denoiser, demos), run, parallel_arms=parallel_arms)
+    out = OUT / "units" / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
     if task in MetaWorldWallExpert.STRATEGIES:  # the routes need the run folder's episodes
@@ -378,12 +391,12 @@ def report() -> str:
     for path in sorted((OUT / "units").glob("*.json")):
         unit = json.loads(path.read_text())
         cfg = unit["results"]["config"]
-        by_row.setdefault((cfg["task"], denoiser_of(cfg)), []).append(unit)
+        by_row.setdefault((cfg["task"], denoiser_of(cfg), cfg["demos"]), []).append(unit)
     grids = [arm_grids(units) for units in by_row.values()]
-    records = [task_record(task, units, g) for ((task, _), units), g in zip(by_row.items(), grids)]
+    records = [task_record(task, units, g) for ((task, *_), units), g in zip(by_row.items(), grids)]
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
-    # the paper's average increment is over one protocol's tasks: the MLP rows, the table's main ones
-    main = [i for i, r in enumerate(records) if r["denoiser"] == "mlp"]
+    # the paper's average increment is over one protocol's tasks: the main rows (MLP, the task's demos)
+    main = [i for i, r in enumerate(records) if is_main(r)]
     main_grids = [grids[i] for i in main]
     average = {**average_increment([records[i] for i in main], main_grids), **units_for_the_paper_gap(main_grids)}
     strong = [i for i in main if records[i]["pi0"] >= MIN_PI0]
@@ -400,12 +413,18 @@ def report() -> str:
     return text
 
 
+def is_main(record: dict[str, Any]) -> bool:
+    """Whether a record is one of the table's main rows: the MLP on the protocol's demos."""
+    return record["denoiser"] == "mlp" and record["demos"] == default_demos(record["task"])
+
+
 def row_label(record: dict[str, Any]) -> str:
-    """A record's name in the table: its task, and its denoiser where that is not the MLP."""
+    """A record's name in the table: its task, with its demos and denoiser where they are not the main rows'."""
+    count = "" if record["demos"] == default_demos(record["task"]) else f"-{record['demos']}"
     if record["denoiser"] == "mlp":
-        return record["task"]
+        return f"{record['task']}{count}"
     tuned = f", ft {record['finetune_steps'] // 1000}k" if record["finetune_steps"] else ""
-    return f"{record['task']} {record['denoiser']}{tuned}"
+    return f"{record['task']}{count} {record['denoiser']}{tuned}"
 
 
 def with_ci(row: dict[str, Any], key: str) -> str:
@@ -460,7 +479,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         lines.append(
             f"spread of a unit's (SIME - baseline) / pi0 around its task's mean: sd {average['unit_rel_diff_sd'] * 100:.1f} "
             f"points, so seeing the paper's gap of {average['paper_gap'] * 100:.1f} points at 5%/80% power takes about "
-            f"{average['units_for_paper_gap']} units (task x seed); {sum(len(r['seeds']) for r in records if r['denoiser'] == 'mlp')} have run"
+            f"{average['units_for_paper_gap']} units (task x seed); {sum(len(r['seeds']) for r in records if is_main(r))} have run"
         )
     for r in records:
         in_sample = "/".join(f"{r['in_sample'][a]:.3f}" for a in ARMS) if r["in_sample"] else "not measured"
@@ -572,13 +591,14 @@ if __name__ == "__main__":
     parser.add_argument("--seed", type=int, default=0, help="training seed of the unit")
     parser.add_argument("--parallel-arms", action="store_true", help="after pi0, one process per arm (2 cores)")
     parser.add_argument("--denoiser", choices=sorted(DENOISERS), default="mlp", help="the unit's denoiser (see DENOISERS)")
+    parser.add_argument("--demos", type=int, help="demonstrations (default: the protocol's for the task)")
     parser.add_argument("--demos-only", action="store_true", help="add the retraining control to a finished fine-tuning unit")
     parser.add_argument("--report", action="store_true", help="only gather the finished units")
     args = parser.parse_args()
     if args.task and args.demos_only:
-        print(f"wrote {run_demos_only(args.task, args.seed, args.denoiser)}", flush=True)
+        print(f"wrote {run_demos_only(args.task, args.seed, args.denoiser, args.demos)}", flush=True)
     elif args.task:
-        print(f"wrote {run_unit(args.task, args.seed, args.parallel_arms, args.denoiser)}", flush=True)
+        print(f"wrote {run_unit(args.task, args.seed, args.parallel_arms, args.denoiser, args.demos)}", flush=True)
     if args.task or args.report:
         print(report())
     else:
