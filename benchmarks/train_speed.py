@@ -4,18 +4,22 @@ Options (all the ``paper`` chunking: 1 observation step, 20-action chunks, Lift'
 observation and 7-d action): the default U-Net (32-64-128) at batch 64 in float32 with
 torch's default AdamW and gradient clipping (per-parameter kernels) — the baseline — and
 with the library's update (:func:`sime.diffusion.train.make_optimizer`, fused AdamW and
-foreach clipping), at batch 64, at batch 256, at batch 256 under bf16 autocast; the MLP
-denoiser likewise. A step is the one of :func:`sime.diffusion.train.train`: loss, backward,
+foreach clipping), at batch 64, at batch 64 with the denoiser compiled as
+``TrainConfig(compile=True)`` does, at batch 256, at batch 256 under bf16 autocast; the MLP
+denoiser likewise. The first step of each option is timed apart (``first_step_s``: for a
+compiled option, the compilation). A step is the one of :func:`sime.diffusion.train.train`: loss, backward,
 clip, AdamW, EMA. Steps of all options are timed in turns (order reversed every other
 turn), so that load on this shared machine hits them alike; samples/s is batch ÷ median
 step time. Then each option trains from the same initialization on the same samples count
 (``--samples``) of synthetic chunks, and its loss on a fixed held-out batch (fixed noise
 and timesteps) is recorded: a faster option must reach the same loss for equal samples, so
 ``ratio`` is that of the fastest U-Net option whose held-out loss is within
-``LOSS_TOLERANCE`` of the baseline's.
+``LOSS_TOLERANCE`` of the baseline's. An option slower than the baseline cannot set the
+ratio and skips the loss check (``held_out_loss`` null): on a CPU without bf16 units its
+autocast steps take seconds.
 
     OMP_NUM_THREADS=1 python benchmarks/train_speed.py [--turns 15] [--samples 64000]
-    # writes results/train_speed.json; about 10 minutes on one core
+    # writes results/train_speed.json; about 15 minutes on one core
 """
 
 from __future__ import annotations
@@ -34,15 +38,17 @@ from sime.diffusion.train import TrainConfig, apply_gradients, make_optimizer, u
 
 OUT = Path(__file__).parent / "results" / "train_speed.json"
 SHAPE = dict(obs_dim=19, action_dim=7, n_obs_steps=1, horizon=20, n_action_steps=20)
-# name: (policy kwargs, batch, bf16 autocast, the library's fused update)
+# name: (policy kwargs, batch, bf16 autocast, the library's fused update, torch.compile'd denoiser)
 OPTIONS = {
-    "unet_b64_fp32": ({}, 64, False, False),
-    "unet_b64_fp32_fused": ({}, 64, False, True),
-    "unet_b256_fp32_fused": ({}, 256, False, True),
-    "unet_b256_bf16_fused": ({}, 256, True, True),
-    "mlp_b64_fp32": ({"denoiser": "mlp"}, 64, False, False),
-    "mlp_b64_fp32_fused": ({"denoiser": "mlp"}, 64, False, True),
-    "mlp_b256_fp32_fused": ({"denoiser": "mlp"}, 256, False, True),
+    "unet_b64_fp32": ({}, 64, False, False, False),
+    "unet_b64_fp32_fused": ({}, 64, False, True, False),
+    "unet_b64_fp32_fused_compiled": ({}, 64, False, True, True),
+    "unet_b256_fp32_fused": ({}, 256, False, True, False),
+    "unet_b256_bf16_fused": ({}, 256, True, True, False),
+    "mlp_b64_fp32": ({"denoiser": "mlp"}, 64, False, False, False),
+    "mlp_b64_fp32_fused": ({"denoiser": "mlp"}, 64, False, True, False),
+    "mlp_b64_fp32_fused_compiled": ({"denoiser": "mlp"}, 64, False, True, True),
+    "mlp_b256_fp32_fused": ({"denoiser": "mlp"}, 256, False, True, False),
 }
 BASELINE = "unet_b64_fp32"
 LOSS_TOLERANCE = 0.05  # relative: a held-out loss this close to the baseline's counts as the same curve
@@ -59,18 +65,22 @@ def synthetic_data(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class Trainer:
-    def __init__(self, kwargs: dict, batch: int, bf16: bool, fused: bool, obs: torch.Tensor, actions: torch.Tensor):
+    def __init__(
+        self, kwargs: dict, batch: int, bf16: bool, fused: bool, compiled: bool, obs: torch.Tensor, actions: torch.Tensor
+    ):
         torch.manual_seed(0)
         self.policy = DiffusionPolicy(**SHAPE, **kwargs)
         self.policy.fit_normalizers(obs.flatten(0, 1), actions.flatten(0, 1))
         self.ema = DiffusionPolicy(**SHAPE, **kwargs).requires_grad_(False)
         self.ema.load_state_dict(self.policy.state_dict())
+        if compiled:  # as train() does with TrainConfig(compile=True)
+            self.policy.model.compile()
         self.optimizer = (
             make_optimizer(self.policy, CONFIG)
             if fused
             else torch.optim.AdamW(self.policy.parameters(), lr=CONFIG.lr, betas=CONFIG.betas, weight_decay=CONFIG.weight_decay)
         )
-        self.batch, self.bf16, self.fused, self.obs, self.actions = batch, bf16, fused, obs, actions
+        self.batch, self.bf16, self.fused, self.compiled, self.obs, self.actions = batch, bf16, fused, compiled, obs, actions
         self.generator = torch.Generator().manual_seed(1)
 
     def step(self) -> float:
@@ -101,8 +111,11 @@ def main() -> None:
     obs, actions = synthetic_data(20_000)
     test_obs, test_actions = synthetic_data(512, seed=1)
     trainers = {name: Trainer(*option, obs, actions) for name, option in OPTIONS.items()}
-    for trainer in trainers.values():
+    first_step_s = {}
+    for name, trainer in trainers.items():  # the one-off cost: compilation, for the compiled options
+        start = time.perf_counter()
         trainer.step()
+        first_step_s[name] = time.perf_counter() - start
     times = {name: [] for name in trainers}
     for turn in range(args.turns):
         for name, trainer in list(trainers.items())[:: 1 if turn % 2 else -1]:
@@ -116,18 +129,24 @@ def main() -> None:
             "batch": trainer.batch,
             "bf16": trainer.bf16,
             "fused": trainer.fused,
+            "compiled": trainer.compiled,
             "step_ms": step_s * 1000,
+            "first_step_s": first_step_s[name],
             "samples_per_s": trainer.batch / step_s,
             "parameters": sum(p.numel() for p in trainer.policy.parameters()),
         }
     for name, option in OPTIONS.items():
+        if rows[name]["samples_per_s"] < rows[BASELINE]["samples_per_s"]:
+            rows[name]["held_out_loss"] = None  # slower than the baseline: it cannot set the ratio
+            continue
         trainer = Trainer(*option, obs, actions)
         for _ in range(args.samples // trainer.batch):
             trainer.step()
         rows[name]["held_out_loss"] = trainer.held_out_loss(test_obs, test_actions)
         print(name, json.dumps(rows[name]), flush=True)
     base, base_loss = rows[BASELINE]["samples_per_s"], rows[BASELINE]["held_out_loss"]
-    same_curve = [n for n in rows if n.startswith("unet") and rows[n]["held_out_loss"] <= base_loss * (1 + LOSS_TOLERANCE)]
+    checked = [n for n in rows if n.startswith("unet") and rows[n]["held_out_loss"] is not None]
+    same_curve = [n for n in checked if rows[n]["held_out_loss"] <= base_loss * (1 + LOSS_TOLERANCE)]
     unet = max(same_curve, key=lambda n: rows[n]["samples_per_s"])
     result = {
         "baseline": BASELINE,
@@ -139,6 +158,7 @@ def main() -> None:
         "loss_tolerance": LOSS_TOLERANCE,
         "mlp_b64_ratio": rows["mlp_b64_fp32"]["samples_per_s"] / base,
         "mlp_b64_fused_ratio": rows["mlp_b64_fp32_fused"]["samples_per_s"] / base,
+        "unet_compiled_ratio": rows["unet_b64_fp32_fused_compiled"]["samples_per_s"] / base,
         "samples_for_loss": args.samples,
         "turns": args.turns,
         "threads": torch.get_num_threads(),

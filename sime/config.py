@@ -14,7 +14,7 @@ all come from those fields.
     >>> from_dict(ImproveConfig, {"train": {"iters": 500}})
     Traceback (most recent call last):
     ...
-    ValueError: unknown setting 'train.iters'; train takes: iterations, batch_size, lr, betas, weight_decay, warmup, grad_clip, ema_power, ema_max_decay, seed, checkpoint_every, precision, device
+    ValueError: unknown setting 'train.iters'; train takes: iterations, batch_size, lr, betas, weight_decay, warmup, grad_clip, ema_power, ema_max_decay, seed, checkpoint_every, precision, device, compile
 """
 
 from __future__ import annotations

@@ -1,9 +1,11 @@
+import shutil
+
 import numpy as np
 import pytest
 import torch
 
 from sime import DiffusionPolicy, Episode
-from sime.diffusion import TrainConfig, WindowDataset, train
+from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
 from sime.diffusion.agent import PolicyAgent
 from sime.toy import two_mode_episodes
 
@@ -122,3 +124,18 @@ def test_train_runs_on_the_device_it_is_given_and_refuses_one_it_lacks():
     torch.manual_seed(0)
     ema = train(DiffusionPolicy(**SMALL), data, cfg, progress=False)
     assert next(ema.parameters()).device.type == "cpu"
+
+
+@pytest.mark.skipif(not any(shutil.which(c) for c in ("c++", "g++", "clang++")), reason="inductor needs a C++ compiler")
+def test_compiled_training_does_the_eager_arithmetic_and_writes_plain_checkpoints(tmp_path):
+    data = WindowDataset(two_mode_episodes(20, seed=1), n_obs_steps=2, horizon=8)
+    tiny = dict(SMALL, denoiser="mlp", mlp_width=32, mlp_depth=2)
+    trained = {}
+    for compiled in (False, True):
+        torch.manual_seed(0)
+        cfg = TrainConfig(iterations=20, batch_size=16, seed=3, compile=compiled)
+        trained[compiled] = train(DiffusionPolicy(**tiny), data, cfg, tmp_path / f"{compiled}.pt", progress=False)
+    eager, compiled = trained[False].state_dict(), trained[True].state_dict()
+    assert list(compiled) == list(eager)
+    assert all(torch.allclose(compiled[k], eager[k], atol=1e-5) for k in eager)
+    assert load_policy(tmp_path / "True.pt").state_dict().keys() == eager.keys()

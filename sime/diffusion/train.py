@@ -39,6 +39,11 @@ class TrainConfig:
         device: where the gradient steps run (``"cpu"``, ``"cuda"``, ``"cuda:1"``, ``"mps"``).
             Batches and diffusion noise are still drawn on the CPU from ``seed``, so a run sees
             the same data on every device; the returned EMA policy is on the CPU, where rollouts run.
+        compile: compile the denoiser with ``torch.compile`` (inductor) before the first step.
+            The steps do the same arithmetic, 1.14x faster than eager for the U-Net at batch 64
+            in a side-by-side run on a 2-core AVX2 CPU (benchmarks/RESULTS.md) after a one-off
+            compile of about 4 minutes, so it pays only on long runs; it needs a C++ compiler. The trained module stays
+            compiled; the returned EMA copy and the checkpoints are plain.
     """
 
     iterations: int = 2000
@@ -54,6 +59,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     precision: Literal["fp32", "bf16"] = "fp32"
     device: str = "cpu"
+    compile: bool = False
 
     def __post_init__(self) -> None:
         self.betas = tuple(self.betas)
@@ -135,6 +141,8 @@ def train(
     else:
         policy.fit_normalizers(dataset.all_observations, dataset.all_actions)
         ema.load_state_dict(policy.state_dict())
+    if config.compile:
+        policy.model.compile()  # in place, so state_dict keys (and checkpoints) stay those of the plain module
     policy.train()
     bar = tqdm(total=config.iterations, initial=step, desc=desc, disable=not progress)
     while step < config.iterations:
