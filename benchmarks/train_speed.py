@@ -7,8 +7,8 @@ with the library's update (:func:`sime.diffusion.train.make_optimizer`, fused Ad
 foreach clipping), at batch 64, at batch 64 with the denoiser compiled as
 ``TrainConfig(compile=True)`` does, at batch 256, at batch 256 under bf16 autocast; the MLP
 denoiser likewise. The first step of each option is timed apart (``first_step_s``: for a
-compiled option, the compilation). A step is the one of :func:`sime.diffusion.train.train`: loss, backward,
-clip, AdamW, EMA. Steps of all options are timed in turns (order reversed every other
+compiled option, the compilation). A step is the one of :func:`sime.diffusion.train.train`:
+loss, backward, clip, AdamW, EMA. Steps of all options are timed in turns (order reversed every other
 turn), so that load on this shared machine hits them alike; samples/s is batch ÷ median
 step time. Then each option trains from the same initialization on the same samples count
 (``--samples``) of synthetic chunks, and its loss on a fixed held-out batch (fixed noise

@@ -42,8 +42,8 @@ class TrainConfig:
         compile: compile the denoiser with ``torch.compile`` (inductor) before the first step.
             The steps do the same arithmetic, 1.14x faster than eager for the U-Net at batch 64
             in a side-by-side run on a 2-core AVX2 CPU (benchmarks/RESULTS.md) after a one-off
-            compile of about 4 minutes, so it pays only on long runs; it needs a C++ compiler. The trained module stays
-            compiled; the returned EMA copy and the checkpoints are plain.
+            compile of about 4 minutes, so it pays only on long runs; it needs a C++ compiler.
+            The trained module stays compiled; the returned EMA copy and the checkpoints are plain.
     """
 
     iterations: int = 2000
