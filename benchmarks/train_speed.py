@@ -18,6 +18,13 @@ and timesteps) is recorded: a faster option must reach the same loss for equal s
 ratio and skips the loss check (``held_out_loss`` null): on a CPU without bf16 units its
 autocast steps take seconds.
 
+The ceiling: each option's matrix arithmetic (``gflop_per_step``, counted by torch's
+``FlopCounterMode`` over one loss and backward: convolutions and matmuls, which are nearly
+all of it) and, timed in the same turns, a float32 GEMM of the U-Net's largest convolution
+as columns (``gemm_gflop_per_s``). ``fp32_ceiling_ratio`` is the baseline's step over the
+U-Net's arithmetic at that GEMM rate: the most any float32 path could gain if every
+kernel ran at matmul speed and the rest cost nothing.
+
     OMP_NUM_THREADS=1 python benchmarks/train_speed.py [--turns 15] [--samples 64000]
     # writes results/train_speed.json; about 15 minutes on one core
 """
@@ -32,6 +39,7 @@ import time
 from pathlib import Path
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from sime import DiffusionPolicy
 from sime.diffusion.train import TrainConfig, apply_gradients, make_optimizer, update_ema
@@ -53,6 +61,8 @@ OPTIONS = {
 BASELINE = "unet_b64_fp32"
 LOSS_TOLERANCE = 0.05  # relative: a held-out loss this close to the baseline's counts as the same curve
 CONFIG = TrainConfig(lr=3e-4, betas=(0.95, 0.999))
+# the U-Net's widest convolution as one GEMM: (batch · horizon) rows × (k · 128) columns → 128 channels
+GEMM_SHAPE = (64 * SHAPE["horizon"], 5 * 128, 128)
 
 
 def synthetic_data(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -98,6 +108,12 @@ class Trainer:
         update_ema(self.ema, self.policy, 0.999)
         return float(loss)
 
+    def gflop_per_step(self) -> float:
+        with FlopCounterMode(display=False) as counter:
+            self.policy.compute_loss(self.obs[: self.batch], self.actions[: self.batch]).backward()
+        self.policy.zero_grad(set_to_none=True)
+        return counter.get_total_flops() / 1e9
+
     @torch.no_grad()
     def held_out_loss(self, obs: torch.Tensor, actions: torch.Tensor) -> float:
         return float(self.policy.compute_loss(obs, actions, generator=torch.Generator().manual_seed(2)))
@@ -111,6 +127,9 @@ def main() -> None:
     obs, actions = synthetic_data(20_000)
     test_obs, test_actions = synthetic_data(512, seed=1)
     trainers = {name: Trainer(*option, obs, actions) for name, option in OPTIONS.items()}
+    left, right = torch.randn(GEMM_SHAPE[:2]), torch.randn(GEMM_SHAPE[1:])
+    gemm_gflop = 2 * GEMM_SHAPE[0] * GEMM_SHAPE[1] * GEMM_SHAPE[2] / 1e9
+    gemm_times = []
     first_step_s = {}
     for name, trainer in trainers.items():  # the one-off cost: compilation, for the compiled options
         start = time.perf_counter()
@@ -122,6 +141,11 @@ def main() -> None:
             start = time.perf_counter()
             trainer.step()
             times[name].append(time.perf_counter() - start)
+        start = time.perf_counter()
+        for _ in range(10):
+            left @ right
+        gemm_times.append((time.perf_counter() - start) / 10)
+    gemm_gflop_per_s = gemm_gflop / statistics.median(gemm_times)
     rows = {}
     for name, trainer in trainers.items():
         step_s = statistics.median(times[name])
@@ -133,6 +157,7 @@ def main() -> None:
             "step_ms": step_s * 1000,
             "first_step_s": first_step_s[name],
             "samples_per_s": trainer.batch / step_s,
+            "gflop_per_step": None if trainer.compiled else trainer.gflop_per_step(),  # compiled: its eager twin's
             "parameters": sum(p.numel() for p in trainer.policy.parameters()),
         }
     for name, option in OPTIONS.items():
@@ -159,6 +184,8 @@ def main() -> None:
         "mlp_b64_ratio": rows["mlp_b64_fp32"]["samples_per_s"] / base,
         "mlp_b64_fused_ratio": rows["mlp_b64_fp32_fused"]["samples_per_s"] / base,
         "unet_compiled_ratio": rows["unet_b64_fp32_fused_compiled"]["samples_per_s"] / base,
+        "gemm_gflop_per_s": gemm_gflop_per_s,
+        "fp32_ceiling_ratio": rows[BASELINE]["step_ms"] / 1000 / (rows[BASELINE]["gflop_per_step"] / gemm_gflop_per_s),
         "samples_for_loss": args.samples,
         "turns": args.turns,
         "threads": torch.get_num_threads(),
