@@ -106,7 +106,7 @@ class Trainer:
             torch.nn.utils.clip_grad_norm_(self.policy.parameters(), CONFIG.grad_clip)
             self.optimizer.step()
         update_ema(self.ema, self.policy, 0.999)
-        return float(loss)
+        return float(loss.detach())
 
     def gflop_per_step(self) -> float:
         with FlopCounterMode(display=False) as counter:
