@@ -95,7 +95,7 @@ def cosine_with_warmup(warmup: int, total: int):
 
 def make_optimizer(policy: torch.nn.Module, config: TrainConfig) -> torch.optim.AdamW:
     """AdamW over ``policy``'s parameters, fused: one kernel over every parameter instead of
-    several per parameter, which on a CPU makes a batch-64 step of the MLP denoiser 1.5-1.6x and
+    several per parameter, which on a CPU makes a batch-64 step of the MLP denoiser 1.5-1.8x and
     of the U-Net 1.05-1.14x faster at the same arithmetic (results/train_speed.json, README)."""
     return torch.optim.AdamW(policy.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay, fused=True)
 
