@@ -62,7 +62,7 @@ import numpy as np
 from studies import copy_missing
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
-from table1 import denoiser_of, per_state, signed, success_per_state, unit_config, wall_clock, with_ci
+from table1 import default_demos, denoiser_of, per_state, signed, success_per_state, unit_config, wall_clock, with_ci
 
 from sime.config import ImproveConfig, from_dict
 from sime.diffusion.train import checkpoint_metadata
@@ -242,8 +242,9 @@ def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
             units.setdefault((unit["results"]["config"]["task"], unit["variant"]), []).append(unit)
     for path in sorted((TABLE1 / "units").glob("*.json")):
         unit = json.loads(path.read_text())
-        if denoiser_of(unit["results"]["config"]) != "mlp":
-            continue  # the variants change an MLP unit; a U-Net unit is not one of their seeds
+        config = unit["results"]["config"]
+        if denoiser_of(config) != "mlp" or config["demos"] != default_demos(config["task"]):
+            continue  # the variants change a main-row unit; a U-Net or other-demos unit is not one of their seeds
         for variant in SAME_AS_TABLE1:
             units.setdefault((unit["results"]["config"]["task"], variant), []).append(unit)
     return units
