@@ -62,6 +62,23 @@ def point(name: str, results: dict[str, Any]) -> dict[str, Any]:
         "sime_minus_pi0": float(sime.mean() - pi0.mean()),
         "sime_minus_baseline": float(sime.mean() - base.mean()),
         "sime_minus_baseline_ci": list(interval(boot)),
+        **collection_rescue(results),
+    }
+
+
+def collection_rescue(results: dict[str, Any]) -> dict[str, Any]:
+    """The premise's second half on the collection states: how many states π0 never solved
+    in its 5 collection attempts (the baseline arm's data) SIME's collection solved at least
+    once, and the reverse. Early stopping cuts only states that reached 3 successes, so a
+    state's never-solved count is complete."""
+    rounds = next(iter(results["seeds"].values()))["rounds"]
+    base, sime = (np.asarray(rounds[1][arm]["collected"]["per_state_successes"]) for arm in ("baseline", "sime"))
+    return {
+        "collect_never_solved_pi0": int((base == 0).sum()),
+        "collect_never_solved_sime": int((sime == 0).sum()),
+        "collect_rescued": int(((base == 0) & (sime > 0)).sum()),
+        "collect_lost": int(((base > 0) & (sime == 0)).sum()),
+        "collect_never_solved_drop": float(np.mean(base == 0) - np.mean(sime == 0)),
     }
 
 
@@ -94,7 +111,7 @@ def summarize(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [
         {"group": group, **correlation(members, x, "sime_minus_baseline", within)}
         for group, members in groups.items()
-        for x in ("pi0_icc", "pi0_all_or_nothing", "pi0_hard_states")
+        for x in ("pi0_icc", "pi0_all_or_nothing", "pi0_hard_states", "collect_never_solved_drop")
         for within in (False, True)
     ]
 
@@ -103,14 +120,16 @@ def summary_text(points: list[dict[str, Any]], summary: list[dict[str, Any]]) ->
     lines = [
         "pi0's held-out outcomes (100 states x 5) against SIME - baseline on the same states, per Table I unit",
         f"{'unit':<30}{'pi0':>7}{'ICC':>7}{'all/none':>10}{'(indep.)':>10}{'hard':>6}"
-        f"{'base-pi0':>10}{'SIME-pi0':>10}{'SIME-base':>11}  95% CI over states",
+        f"{'base-pi0':>10}{'SIME-pi0':>10}{'SIME-base':>11}  {'95% CI over states':<18}  never solved at collection pi0 -> SIME",
     ]
     for p in sorted(points, key=lambda p: p["pi0_icc"]):
         low, high = p["sime_minus_baseline_ci"]
         lines.append(
             f"{p['unit']:<30}{p['pi0']:>7.3f}{p['pi0_icc']:>7.2f}{p['pi0_all_or_nothing']:>10.2f}"
             f"{p['pi0_all_or_nothing_if_independent']:>10.2f}{p['pi0_hard_states']:>6d}{p['baseline_minus_pi0']:>+10.3f}"
-            f"{p['sime_minus_pi0']:>+10.3f}{p['sime_minus_baseline']:>+11.3f}  [{low:+.3f},{high:+.3f}]"
+            f"{p['sime_minus_pi0']:>+10.3f}{p['sime_minus_baseline']:>+11.3f}  [{low:+.3f},{high:+.3f}]    "
+            f"{p['collect_never_solved_pi0']:>3d} -> {p['collect_never_solved_sime']:>2d} "
+            f"({p['collect_rescued']} rescued, {p['collect_lost']} lost)"
         )
     for s in summary:
         where = "within row" if s["within_row"] else "pooled"
