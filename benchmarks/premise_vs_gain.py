@@ -6,7 +6,7 @@ exploration is what solves them. Over every committed Table I unit (MLP and U-Ne
 demo count) this sets how state-decided π0's held-out outcomes are, as the intra-class
 correlation (ICC(1)) and the all-or-nothing share of its 100 states × 5 attempts, beside
 the unit's SIME − baseline on the same held-out states. A unit is one training seed, so
-each point carries its own training noise (about ±0.03 for one policy, so ±0.04 for a
+each point carries its own training noise (an SD of about 0.03 for one policy, 0.04 for a
 difference of two, `results/added_episodes/`); the correlation over units says whether
 the arms' difference tracks the premise, not why. ``within_row`` first subtracts the means
 of each Table I row (a task, or its U-Net or other-demos row), so that rows that differ in
