@@ -34,18 +34,18 @@ OUT = Path(__file__).parent / "results" / "premise_vs_gain"
 RESAMPLES = 2000
 
 
-def outcomes(results: dict[str, Any], arm: str) -> np.ndarray:
-    """An arm's held-out (states, attempts) 0/1 outcomes, rebuilt from its per-state counts
+def pi0_outcomes(results: dict[str, Any]) -> np.ndarray:
+    """π0's held-out (states, attempts) 0/1 outcomes, rebuilt from its per-state counts
     (the order of attempts within a state changes none of the statistics)."""
-    rates = per_state(results, arm)
-    attempts = next(iter(results["seeds"].values()))["rounds"][0]["init"]["eval"]["attempts"]
-    return (np.arange(attempts)[None, :] < np.rint(rates * attempts)[:, None]).astype(float)
+    entry = next(iter(results["seeds"].values()))["rounds"][0]["init"]["eval"]
+    counts = np.asarray(entry["per_state_successes"])
+    return (np.arange(entry["attempts"])[None, :] < counts[:, None]).astype(float)
 
 
 def point(name: str, results: dict[str, Any]) -> dict[str, Any]:
     config = results["config"]
     pi0, base, sime = (per_state(results, arm) for arm in ("pi0", "baseline", "sime"))
-    stats = outcome_stats(outcomes(results, "pi0"))
+    stats = outcome_stats(pi0_outcomes(results))
     boot = bootstrap_means([sime[None] - base[None]], resamples=RESAMPLES)[:, 0]
     return {
         "unit": name,
