@@ -62,7 +62,8 @@ import numpy as np
 from studies import copy_missing
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
-from table1 import default_demos, denoiser_of, per_state, signed, success_per_state, unit_config, wall_clock, with_ci
+from table1 import default_demos, per_state, row_of, signed, success_per_state, unit_config, wall_clock, with_ci
+from table1 import load_units as table1_units
 
 from sime.config import ImproveConfig, from_dict
 from sime.diffusion.train import checkpoint_metadata
@@ -240,13 +241,12 @@ def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
         unit = json.loads(path.read_text())
         if unit.get("finished", True) or unit["variant"] in ROUNDS:  # only rounds report unfinished units
             units.setdefault((unit["results"]["config"]["task"], unit["variant"]), []).append(unit)
-    for path in sorted((TABLE1 / "units").glob("*.json")):
-        unit = json.loads(path.read_text())
-        config = unit["results"]["config"]
-        if denoiser_of(config) != "mlp" or config["demos"] != default_demos(config["task"]):
+    for unit in table1_units().values():
+        task = unit["results"]["config"]["task"]
+        if row_of(unit["results"]["config"]) != (task, "mlp", default_demos(task)):
             continue  # the variants change a main-row unit; a U-Net or other-demos unit is not one of their seeds
         for variant in SAME_AS_TABLE1:
-            units.setdefault((unit["results"]["config"]["task"], variant), []).append(unit)
+            units.setdefault((task, variant), []).append(unit)
     return units
 
 

@@ -25,8 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from table1 import OUT as TABLE1
-from table1 import denoiser_of, per_state
+from table1 import denoiser_of, load_units, per_state, row_of
 
 from sime.metrics import bootstrap_means, interval, outcome_stats
 
@@ -49,7 +48,7 @@ def point(name: str, results: dict[str, Any]) -> dict[str, Any]:
     boot = bootstrap_means([sime[None] - base[None]], resamples=RESAMPLES)[:, 0]
     return {
         "unit": name,
-        "row": name.rsplit("_seed", 1)[0],  # Table I's row: task, and denoiser or demo count where not the main rows'
+        "row": "{} {}, {} demos".format(*row_of(config)),
         "task": config["task"],
         "denoiser": denoiser_of(config),
         "demos": config["demos"],
@@ -80,15 +79,6 @@ def collection_rescue(results: dict[str, Any]) -> dict[str, Any]:
         "collect_lost": int(((base > 0) & (sime == 0)).sum()),
         "collect_never_solved_drop": float(np.mean(base == 0) - np.mean(sime == 0)),
     }
-
-
-def load_points() -> list[dict[str, Any]]:
-    points = []
-    for path in sorted((TABLE1 / "units").glob("*.json")):
-        unit = json.loads(path.read_text())
-        if unit.get("finished", True):
-            points.append(point(path.stem, unit["results"]))
-    return points
 
 
 def correlation(points: list[dict[str, Any]], x: str, y: str, within_row: bool, seed: int = 0) -> dict[str, Any]:
@@ -166,7 +156,7 @@ def plot(points: list[dict[str, Any]]) -> None:
 
 def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
-    points = load_points()
+    points = [point(name, unit["results"]) for name, unit in load_units().items()]
     summary = summarize(points)
     (OUT / "points.json").write_text(json.dumps(points, indent=2))
     (OUT / "summary.json").write_text(json.dumps(summary, indent=2))

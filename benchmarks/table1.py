@@ -384,14 +384,22 @@ def seed_control(grids: list[np.ndarray]) -> dict[str, Any]:
     }
 
 
+def load_units() -> dict[str, dict[str, Any]]:
+    """Every finished unit (a unit's file is written when it finishes), by its name (:func:`unit_name`)."""
+    return {path.stem: json.loads(path.read_text()) for path in sorted((OUT / "units").glob("*.json"))}
+
+
+def row_of(config: dict[str, Any]) -> tuple[str, str, int]:
+    """The Table I row of a unit's saved config: task, denoiser and demo count."""
+    return config["task"], denoiser_of(config), config["demos"]
+
+
 def report() -> str:
     """Gather every finished unit into summary.json, average.json, table.txt and the plot;
     return the table's text."""
-    by_row: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for path in sorted((OUT / "units").glob("*.json")):
-        unit = json.loads(path.read_text())
-        cfg = unit["results"]["config"]
-        by_row.setdefault((cfg["task"], denoiser_of(cfg), cfg["demos"]), []).append(unit)
+    by_row: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    for unit in load_units().values():
+        by_row.setdefault(row_of(unit["results"]["config"]), []).append(unit)
     grids = [arm_grids(units) for units in by_row.values()]
     records = [task_record(task, units, g) for ((task, *_), units), g in zip(by_row.items(), grids)]
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
