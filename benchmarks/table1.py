@@ -358,13 +358,16 @@ def units_for_the_paper_gap(grids: list[list[np.ndarray]]) -> dict[str, Any]:
 
 
 def demos_only_control(units: list[dict[str, Any]], grids: list[np.ndarray]) -> dict[str, Any]:
-    """The retraining control of fine-tuning units (:func:`run_demos_only`), where every unit has
-    one: its held-out success and each arm's paired difference from it (what selection bought)."""
-    if not all("demos_only" in u for u in units):
+    """The retraining control of fine-tuning units (:func:`run_demos_only`), over the units that
+    have one (it runs after its unit, so the last unit may lack it for a while): its held-out
+    success and each arm's paired difference from it on those units (what selection bought)."""
+    have = [i for i, u in enumerate(units) if "demos_only" in u]
+    if not have:
         return {"demos_only": None}
-    control = np.stack([success_per_state(u["demos_only"]) for u in units])
-    boot = bootstrap_means([*grids, control])
+    control = np.stack([success_per_state(units[i]["demos_only"]) for i in have])
+    boot = bootstrap_means([*(g[have] for g in grids), control])
     return {
+        "demos_only_seeds": [int(s) for i in have for s in units[i]["results"]["seeds"]],
         "demos_only": float(control.mean()),
         "demos_only_ci": list(interval(boot[:, 3])),
         **{f"{arm}_minus_demos_only_ci": list(interval(boot[:, i] - boot[:, 3])) for i, arm in ((1, "baseline"), (2, "sime"))},
@@ -499,8 +502,8 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         lines.append(closed_line(r))
         if r["demos_only"] is not None:
             lines.append(
-                f"{row_label(r)}: retraining control (pi0 fine-tuned on the demos alone, same steps) "
-                f"{with_ci(r, 'demos_only')}; baseline - control {signed(r['baseline_minus_demos_only_ci'])}, "
+                f"{row_label(r)}: retraining control (pi0 fine-tuned on the demos alone, same steps; "
+                f"seeds {r['demos_only_seeds']}) {with_ci(r, 'demos_only')}; baseline - control {signed(r['baseline_minus_demos_only_ci'])}, "
                 f"SIME - control {signed(r['sime_minus_demos_only_ci'])}"
             )
         lines.append(difficulty_line(row_label(r), r["by_pi0_difficulty"]))
