@@ -26,20 +26,18 @@ class RobomimicTask:
     env_name: str  # robosuite's class name, as in robomimic's env_args
     robots: tuple[str, ...]
     horizon: int  # robomimic's evaluation horizon (PH)
-    object_dim: int
     extra_kwargs: tuple[tuple[str, Any], ...] = ()
 
 
 TASKS: dict[str, RobomimicTask] = {
-    "Lift": RobomimicTask("Lift", ("Panda",), 400, 10),
-    "Can": RobomimicTask("PickPlaceCan", ("Panda",), 400, 14),
-    "Square": RobomimicTask("NutAssemblySquare", ("Panda",), 400, 14),
-    "Transport": RobomimicTask("TwoArmTransport", ("Panda", "Panda"), 700, 41, (("env_configuration", "single-arm-opposed"),)),
-    "ToolHang": RobomimicTask("ToolHang", ("Panda",), 700, 44),
+    "Lift": RobomimicTask("Lift", ("Panda",), 400),
+    "Can": RobomimicTask("PickPlaceCan", ("Panda",), 400),
+    "Square": RobomimicTask("NutAssemblySquare", ("Panda",), 400),
+    "Transport": RobomimicTask("TwoArmTransport", ("Panda", "Panda"), 700, (("env_configuration", "single-arm-opposed"),)),
+    "ToolHang": RobomimicTask("ToolHang", ("Panda",), 700),
 }
 
 ROBOT_KEYS = ("eef_pos", "eef_quat", "gripper_qpos")
-ROBOT_KEY_DIMS = {"eef_pos": 3, "eef_quat": 4, "gripper_qpos": 2}
 
 
 def low_dim_keys(task: str) -> tuple[str, ...]:
