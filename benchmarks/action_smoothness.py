@@ -6,7 +6,11 @@ that jitter to π1. For each finished unit under ``runs/table1`` and ``runs/abla
 reads the stored rollouts (no simulation) and reports, over successful episodes, the mean
 absolute change of the action between consecutive steps, for the demonstrations, π0's
 held-out evaluation, each arm's round-0 collection, the episodes its selector kept, and
-its π1's evaluation. Writes ``results/action_smoothness/summary.json`` and ``table.txt``.
+its π1's evaluation; and for the kept episodes the share of indecisive gripper commands
+(:func:`failure_modes.indecisive_share`), which demonstrators never give. Writes
+``results/action_smoothness/summary.json`` (one record per unit; units read again replace
+their record, others stay, so a unit whose run folder is gone keeps its numbers) and
+``table.txt``.
 
     python benchmarks/action_smoothness.py                       # every finished unit
     python benchmarks/action_smoothness.py runs/table1/reach-wall-v3_seed0
@@ -19,6 +23,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from failure_modes import indecisive_share
 
 from sime.config import ImproveConfig
 from sime.episodes import Episode
@@ -57,6 +62,7 @@ def unit_record(run: Path) -> dict | None:
             "collected": action_change(collected),
             "kept": action_change(kept),
             "kept_episodes": len(kept),
+            "kept_indecisive_gripper": indecisive_share(kept),
             "pi1_eval": action_change(read_hdf5(rounds[1] / arm / "eval.hdf5")),
         }
     return record
@@ -68,7 +74,8 @@ def write_table(records: list[dict]) -> str:
 
     lines = [
         "mean |a(t+1) - a(t)| over successful episodes (lower: smoother)",
-        f"{'unit':<44} {'arm':<9} {'demos':>9} {'pi0':>9} {'collected':>9} {'kept':>9} {'(n)':>5} {'pi1':>9}",
+        f"{'unit':<44} {'arm':<9} {'demos':>9} {'pi0':>9} {'collected':>9} {'kept':>9} {'(n)':>5} {'pi1':>9}"
+        "  kept indecisive gripper",
     ]
     for r in records:
         for arm in ("baseline", "sime"):
@@ -77,6 +84,7 @@ def write_table(records: list[dict]) -> str:
                 lines.append(
                     f"{r['unit']:<44} {arm:<9} {cell(r['demos'])} {cell(r['pi0_eval'])} {cell(a['collected'])} "
                     f"{cell(a['kept'])} {a['kept_episodes']:>5} {cell(a['pi1_eval'])}"
+                    f"  {cell(a.get('kept_indecisive_gripper'))}"
                 )
     return "\n".join(lines) + "\n"
 
@@ -86,9 +94,13 @@ def main() -> None:
     parser.add_argument("runs", nargs="*", type=Path, help="unit folders (default: every unit under runs/)")
     args = parser.parse_args()
     runs = args.runs or sorted(p for root in RUNS if root.exists() for p in root.iterdir() if (p / "config.json").exists())
-    records = [r for r in map(unit_record, runs) if r is not None]
-    if not records:
+    fresh = [r for r in map(unit_record, runs) if r is not None]
+    if not fresh:
         raise SystemExit(f"no finished unit among {[str(r) for r in runs]}")
+    summary = OUT / "summary.json"
+    kept = {r["unit"]: r for r in (json.loads(summary.read_text()) if summary.exists() else [])}
+    kept.update((r["unit"], r) for r in fresh)
+    records = [kept[k] for k in sorted(kept)]
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
     text = write_table(records)
