@@ -26,6 +26,13 @@ Table I's same seeds).
     OMP_NUM_THREADS=1 python benchmarks/ablations.py pick-place-wall-v3 selection_random --seed 0
     python benchmarks/ablations.py --report
 
+``--denoiser unet`` varies Table I's U-Net unit instead (row ``Can-unet``, files
+``<task>-unet_seed<seed>_<variant>``; its rows stay out of the averages over tasks, which are
+over the main rows), e.g. the intra-demo weights on the U-Net's collection, which the variant
+reuses from the unit's run folder:
+
+    OMP_NUM_THREADS=2 python benchmarks/ablations.py Can selection_sr_iql --seed 1 --denoiser unet
+
 Cost on 2 cores with the MLP denoiser: a selection or ablation variant is one collection,
 one 60k-step training and two evaluations (about 50 min for pick-place-wall); ``rounds5``
 is four more rounds of both arms (about 80 min a round, 5.5 h per seed); ``train120k`` is a
@@ -60,9 +67,22 @@ from typing import Any
 
 import numpy as np
 from studies import copy_missing
+from table1 import (
+    DENOISERS,
+    TASKS,
+    default_demos,
+    per_state,
+    row_name,
+    row_of,
+    signed,
+    success_per_state,
+    unit_config,
+    unit_name,
+    wall_clock,
+    with_ci,
+)
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
-from table1 import default_demos, per_state, row_of, signed, success_per_state, unit_config, wall_clock, with_ci
 from table1 import load_units as table1_units
 
 from sime.config import ImproveConfig, from_dict
@@ -127,10 +147,13 @@ SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
 AFTER_COLLECTION = ("selection", "max_selected", "draw_seed", "retrain_offset", "intra", "iql", "beta", "arms")
 
 
-def variant_config(task: str, seed: int, variant: str) -> ImproveConfig:
+def variant_config(task: str, seed: int, variant: str, denoiser: str = "mlp") -> ImproveConfig:
+    """The config of ``variant`` of the Table I unit (task, seed, denoiser)."""
     if variant not in VARIANTS:
         raise SystemExit(f"unknown variant {variant!r}; expected one of {sorted(VARIANTS)}")
-    base = unit_config(task, seed).to_dict()
+    if variant in TRAINING and denoiser != "mlp":
+        raise SystemExit(f"{variant} changes the training of an MLP unit; Table I's {denoiser} row is its own unit")
+    base = unit_config(task, seed, denoiser).to_dict()
     arms = {} if variant in BOTH_ARMS else {"arms": ["sime"]}
     return ImproveConfig(**merge(base, {**VARIANTS[variant][0], **arms}))
 
@@ -149,18 +172,23 @@ def shared_paths(seed: int, variant: str, config: ImproveConfig) -> list[str]:
 def same_collection(config: ImproveConfig, seed: int) -> bool:
     """Whether ``config`` collects the SIME arm's round 0 as Table I's unit does: it differs
     from it only in fields read after the collection (selection, intra-demo weights, arms)."""
-    mine, table1 = config.to_dict(), unit_config(config.task, seed).to_dict()
+    mine, table1 = config.to_dict(), unit_config(config.task, seed, config.policy["denoiser"]).to_dict()
     return all(mine[k] == table1[k] for k in mine if k not in AFTER_COLLECTION)
 
 
-def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False, pi0: Path | None = None) -> Path:
+def run_variant(
+    task: str, seed: int, variant: str, parallel_arms: bool = False, pi0: Path | None = None, denoiser: str = "mlp"
+) -> Path:
+    """Run (or resume) ``variant`` of the Table I unit (task, seed, denoiser) and write its results."""
+    command = f"benchmarks/table1.py {task} --seed {seed} --denoiser {denoiser}"
     if variant in SAME_AS_TABLE1:
-        raise SystemExit(f"{variant} is Table I's SIME arm: run benchmarks/table1.py {task} --seed {seed}")
-    table1_unit = TABLE1 / "units" / f"{task}_seed{seed}.json"
+        raise SystemExit(f"{variant} is Table I's SIME arm: run {command}")
+    name = unit_name(task, seed, denoiser)
+    table1_unit = TABLE1 / "units" / f"{name}.json"
     if not table1_unit.exists():
-        raise SystemExit(f"{table1_unit} is missing: run benchmarks/table1.py {task} --seed {seed} first")
-    base, run = TABLE1_RUNS / f"{task}_seed{seed}", RUNS / f"{task}_seed{seed}_{variant}"
-    config = variant_config(task, seed, variant)
+        raise SystemExit(f"{table1_unit} is missing: run {command} first")
+    base, run = TABLE1_RUNS / name, RUNS / f"{name}_{variant}"
+    config = variant_config(task, seed, variant, denoiser)
     shared = shared_paths(seed, variant, config)
     rebuilt = not all((base / p).exists() for p in shared)
     if variant == RERUN and not rebuilt:
@@ -170,7 +198,7 @@ def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False,
         # which the same seeds make the same on the same machine (checked below)
         print(f"{base} lacks {shared}: the variant rebuilds them (demos, pi0 and its evaluations)")
     else:
-        copy_missing(base, run, shared, f"run benchmarks/table1.py {task} --seed {seed} first")
+        copy_missing(base, run, shared, f"run {command} first")
         collection = f"seed{seed}/round0/sime/collect.hdf5"
         if same_collection(config, seed) and (base / collection).exists():
             copy_missing(base, run, [collection], "")  # the same rollouts: replaying them would give these
@@ -188,7 +216,7 @@ def run_variant(task: str, seed: int, variant: str, parallel_arms: bool = False,
             copy_missing(run, base, shared, f"{run} lost what it rebuilt")
         else:
             print(f"warning: the rebuilt pi0's evaluations differ from {table1_unit}: pairing with Table I is off")
-    return write_unit(task, seed, variant, unit)
+    return write_unit(row_name(task, denoiser), seed, variant, unit)
 
 
 def adopt_pi0(source: Path, target: Path, config: ImproveConfig, seed: int, variant: str) -> None:
@@ -214,39 +242,46 @@ def same_pi0(results: dict[str, Any], table1: dict[str, Any]) -> bool:
     return all(a["per_state_successes"] == b["per_state_successes"] for a, b in pairs)
 
 
-def save_progress(task: str, seed: int, variant: str) -> Path:
+def save_progress(task: str, seed: int, variant: str, denoiser: str = "mlp") -> Path:
     """Store the rounds an unfinished rounds variant has done (its run folder's results.json,
     rewritten after every round), so that a variant longer than a session can be committed
     round by round; the finished run overwrites it."""
     if variant not in ROUNDS:
         raise SystemExit(f"--save-progress is for the rounds variants {sorted(ROUNDS)}, not {variant!r}")
-    saved = RUNS / f"{task}_seed{seed}_{variant}" / "results.json"
+    saved = RUNS / f"{unit_name(task, seed, denoiser)}_{variant}" / "results.json"
     if not saved.exists():
         raise SystemExit(f"{saved} does not exist yet: the run has not finished a round")
     results = json.loads(saved.read_text())
-    return write_unit(task, seed, variant, {"wall_s": None, "finished": "summary" in results, "results": results})
+    unit = {"wall_s": None, "finished": "summary" in results, "results": results}
+    return write_unit(row_name(task, denoiser), seed, variant, unit)
 
 
-def write_unit(task: str, seed: int, variant: str, unit: dict[str, Any]) -> Path:
-    out = OUT / "units" / f"{task}_seed{seed}_{variant}.json"
+def write_unit(row: str, seed: int, variant: str, unit: dict[str, Any]) -> Path:
+    """Write a variant of the Table I row ``row`` (:func:`table1.row_name`) and seed."""
+    out = OUT / "units" / f"{row}_seed{seed}_{variant}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"variant": variant, **unit}, indent=2))
+    out.write_text(json.dumps({"variant": variant, "row": row, **unit}, indent=2))
     return out
 
 
 def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
-    """Finished units by (task, variant); the variants equal to Table I's SIME arm come from there."""
+    """Finished units by (Table I row, variant); the variants equal to Table I's SIME arm come
+    from there, for the main rows and the rows some variant changes."""
     units: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for path in sorted((OUT / "units").glob("*.json")):
         unit = json.loads(path.read_text())
+        # units written before variants named their row all vary a main row, named by its task
+        row = unit.get("row", unit["results"]["config"]["task"])
         if unit.get("finished", True) or unit["variant"] in ROUNDS:  # only rounds report unfinished units
-            units.setdefault((unit["results"]["config"]["task"], unit["variant"]), []).append(unit)
+            units.setdefault((row, unit["variant"]), []).append(unit)
+    varied = {row for row, _ in units}
     for unit in table1_units().values():
-        task = unit["results"]["config"]["task"]
-        if row_of(unit["results"]["config"]) != (task, "mlp", default_demos(task)):
-            continue  # the variants change a main-row unit; a U-Net or other-demos unit is not one of their seeds
-        for variant in SAME_AS_TABLE1:
-            units.setdefault((task, variant), []).append(unit)
+        config = unit["results"]["config"]
+        task, denoiser, demos = row_of(config)
+        row = row_name(task, denoiser, demos)
+        if row == task or (row in varied and demos == default_demos(task)):
+            for variant in SAME_AS_TABLE1:
+                units.setdefault((row, variant), []).append(unit)
     return units
 
 
@@ -403,9 +438,9 @@ def report() -> None:
             if variant in variants
         ]
         by_variant: dict[str, dict[str, list[dict[str, Any]]]] = {}
-        for task, variant in units:
-            if variant in variants and variant not in SAME_AS_TABLE1:
-                by_variant.setdefault(variant, {})[task] = units[(task, variant)]
+        for row, variant in units:
+            if variant in variants and variant not in SAME_AS_TABLE1 and row in TASKS:  # an average over main rows
+                by_variant.setdefault(variant, {})[row] = units[(row, variant)]
         averages = [task_average(v, tasks, variants[v][1]) for v, tasks in sorted(by_variant.items()) if len(tasks) > 1]
         (OUT / f"{table}.json").write_text(json.dumps(rows, indent=2))
         (OUT / f"{table}_average.json").write_text(json.dumps(averages, indent=2))
@@ -605,15 +640,16 @@ if __name__ == "__main__":
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--report", action="store_true")
     parser.add_argument("--parallel-arms", action="store_true", help="after pi0, one process per arm (2 cores)")
+    parser.add_argument("--denoiser", choices=sorted(DENOISERS), default="mlp", help="vary the Table I unit with this denoiser")
     parser.add_argument(
         "--pi0", type=Path, help="training variants: start from this trained pi0 (it must have had the unit's demos)"
     )
     parser.add_argument("--save-progress", action="store_true", help="store an unfinished rounds variant's finished rounds")
     args = parser.parse_args()
     if args.task and args.variant and args.save_progress:
-        print(f"wrote {save_progress(args.task, args.seed, args.variant)}", flush=True)
+        print(f"wrote {save_progress(args.task, args.seed, args.variant, args.denoiser)}", flush=True)
     elif args.task and args.variant:
-        print(f"wrote {run_variant(args.task, args.seed, args.variant, args.parallel_arms, args.pi0)}", flush=True)
+        print(f"wrote {run_variant(args.task, args.seed, args.variant, args.parallel_arms, args.pi0, args.denoiser)}", flush=True)
     elif not args.report:
         parser.error("give a task and a variant, or --report")
     report()

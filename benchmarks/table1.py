@@ -124,11 +124,16 @@ def default_demos(task: str) -> int:
     return unit_config(task, 0).demos
 
 
-def unit_name(task: str, seed: int, denoiser: str = "mlp", demos: int | None = None) -> str:
-    """The unit's run folder and results file name; MLP units on the protocol's demos, the
-    table's main rows, keep the bare task."""
+def row_name(task: str, denoiser: str = "mlp", demos: int | None = None) -> str:
+    """The name of a Table I row: the bare task for the main rows (MLP, the protocol's demos),
+    else the task with what differs, e.g. ``Can-10demos-unet``."""
     count = "" if demos in (None, default_demos(task)) else f"-{demos}demos"
-    return f"{task}{count}_seed{seed}" if denoiser == "mlp" else f"{task}{count}-{denoiser}_seed{seed}"
+    return f"{task}{count}" if denoiser == "mlp" else f"{task}{count}-{denoiser}"
+
+
+def unit_name(task: str, seed: int, denoiser: str = "mlp", demos: int | None = None) -> str:
+    """The unit's run folder and results file name: its row's name and seed."""
+    return f"{row_name(task, denoiser, demos)}_seed{seed}"
 
 
 @contextmanager
