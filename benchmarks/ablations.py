@@ -70,7 +70,6 @@ from studies import copy_missing
 from table1 import (
     DENOISERS,
     TASKS,
-    default_demos,
     per_state,
     row_name,
     row_of,
@@ -279,7 +278,7 @@ def load_units() -> dict[tuple[str, str], list[dict[str, Any]]]:
         config = unit["results"]["config"]
         task, denoiser, demos = row_of(config)
         row = row_name(task, denoiser, demos)
-        if row == task or (row in varied and demos == default_demos(task)):
+        if row == task or row in varied:
             for variant in SAME_AS_TABLE1:
                 units.setdefault((row, variant), []).append(unit)
     return units
