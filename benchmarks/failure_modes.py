@@ -79,11 +79,16 @@ def failure_kind(episode: Episode, pos: slice, quat: slice) -> str:
     return "knocked" if moved or tipped else "missed"
 
 
+def indecisive_steps(episodes: list[Episode]) -> np.ndarray:
+    """Per step of ``episodes`` (concatenated), whether its gripper command is within 0.5 of
+    neither open (-1) nor close (+1): scripted demonstrators never give one, a policy that
+    averages "close now" with "not yet" does."""
+    return np.concatenate([np.abs(e.actions[:, -1]) < 0.5 for e in episodes])
+
+
 def indecisive_share(episodes: list[Episode]) -> float | None:
-    """The share of steps whose gripper command is within 0.5 of neither open (-1) nor close
-    (+1): scripted demonstrators never give one, a policy that averages "close now" with
-    "not yet" does."""
-    return float(np.mean(np.concatenate([np.abs(e.actions[:, -1]) < 0.5 for e in episodes]))) if episodes else None
+    """The share of :func:`indecisive_steps` in ``episodes``."""
+    return float(np.mean(indecisive_steps(episodes))) if episodes else None
 
 
 def close_commands(episode: Episode) -> int:

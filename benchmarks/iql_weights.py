@@ -3,7 +3,8 @@
 The selection table's "SR < 0.5 plus IQL" row changed π1′ by about one point. This reads a
 run folder's demos and round-0 SIME collection (no simulation), refits the loop's IQL value
 (the run's ``iql`` config, so the same V the loop fitted) on two pools, and reports the
-distribution of the weights it gives the selected episodes:
+distribution of the weights it gives the selected episodes, and their mean on the steps
+whose gripper command dithers (``failure_modes.indecisive_steps``) against the rest:
 
 * ``selected``: demos ∪ the selected successes, what the loop fits (``ImproveConfig.selector``);
 * ``collected``: demos ∪ every collected rollout, failures included, so that V has outcomes
@@ -28,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from failure_modes import indecisive_steps
 
 from sime import selection
 from sime.config import ImproveConfig
@@ -59,10 +61,15 @@ def pool_record(config: ImproveConfig, pool: list[Episode], kept: list[Episode],
     value = fit_value(pool, config.iql, keys)
     weights = np.concatenate([segment_weights(value.value(e.obs_array(keys)).numpy(), config.horizon, config.beta) for e in kept])
     first = {ok: [float(value.value(e.obs_array(keys)[:1])[0]) for e in collected if e.success == ok] for ok in (True, False)}
+    dithering = indecisive_steps(kept)
     return {
         "pool_episodes": len(pool),
         "fit_s": round(time.time() - start, 1),
         "weights": weight_stats(weights),
+        # whether V down-weights the gripper dithering that exploration adds (failure_modes.py)
+        "indecisive_gripper_steps": int(dithering.sum()),
+        "mean_weight_indecisive_gripper_steps": float(weights[dithering].mean()) if dithering.any() else None,
+        "mean_weight_other_steps": float(weights[~dithering].mean()),
         "v_first_step": {"successes": float(np.mean(first[True])), "failures": float(np.mean(first[False] or [np.nan]))},
     }
 
