@@ -23,7 +23,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from failure_modes import indecisive_share
+from failure_modes import accumulate, indecisive_share
 
 from sime.config import ImproveConfig
 from sime.episodes import Episode
@@ -97,10 +97,7 @@ def main() -> None:
     fresh = [r for r in map(unit_record, runs) if r is not None]
     if not fresh:
         raise SystemExit(f"no finished unit among {[str(r) for r in runs]}")
-    summary = OUT / "summary.json"
-    kept = {r["unit"]: r for r in (json.loads(summary.read_text()) if summary.exists() else [])}
-    kept.update((r["unit"], r) for r in fresh)
-    records = [kept[k] for k in sorted(kept)]
+    records = accumulate(OUT / "summary.json", fresh, "unit")
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
     text = write_table(records)

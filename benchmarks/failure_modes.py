@@ -163,6 +163,14 @@ def table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def accumulate(summary: Path, fresh: list[dict], key: str) -> list[dict]:
+    """The records of ``summary`` (a JSON list, if it exists) with ``fresh`` replacing those of
+    the same ``key``, sorted by it: results accumulate over runs on stores that come and go."""
+    kept = {r[key]: r for r in (json.loads(summary.read_text()) if summary.exists() else [])}
+    kept.update((r[key], r) for r in fresh)
+    return [kept[k] for k in sorted(kept)]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("stores", nargs="*", type=Path, help="episode stores (default: the Can stores under runs/ that exist)")
@@ -173,10 +181,7 @@ def main() -> None:
         parser.error("no episode store given, and none of the default Can stores exists under runs/")
     task = args.task or (None if args.stores else "Can")
     slices: dict[str, tuple[slice, slice]] = {}
-    summary = OUT / "summary.json"
-    kept = {r["store"]: r for r in (json.loads(summary.read_text()) if summary.exists() else [])}
-    kept.update((str(path), store_record(path, slices, task)) for path in stores)  # results accumulate per store
-    records = [kept[k] for k in sorted(kept)]
+    records = accumulate(OUT / "summary.json", [store_record(path, slices, task) for path in stores], "store")
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "summary.json").write_text(json.dumps(records, indent=2))
     (OUT / "table.txt").write_text(table(records) + "\n")
