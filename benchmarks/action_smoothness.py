@@ -19,7 +19,6 @@ their record, others stay, so a unit whose run folder is gone keeps its numbers)
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -98,8 +97,6 @@ def main() -> None:
     if not fresh:
         raise SystemExit(f"no finished unit among {[str(r) for r in runs]}")
     records = accumulate(OUT / "summary.json", fresh, "unit")
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "summary.json").write_text(json.dumps(records, indent=2))
     text = write_table(records)
     (OUT / "table.txt").write_text(text)
     print(text, end="")

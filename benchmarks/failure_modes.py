@@ -164,11 +164,15 @@ def table(records: list[dict]) -> str:
 
 
 def accumulate(summary: Path, fresh: list[dict], key: str) -> list[dict]:
-    """The records of ``summary`` (a JSON list, if it exists) with ``fresh`` replacing those of
-    the same ``key``, sorted by it: results accumulate over runs on stores that come and go."""
+    """Write to ``summary`` its records (a JSON list, if it exists) with ``fresh`` replacing those
+    of the same ``key``, sorted by it, and return them: results accumulate over runs on stores
+    that come and go."""
     kept = {r[key]: r for r in (json.loads(summary.read_text()) if summary.exists() else [])}
     kept.update((r[key], r) for r in fresh)
-    return [kept[k] for k in sorted(kept)]
+    records = [kept[k] for k in sorted(kept)]
+    summary.parent.mkdir(parents=True, exist_ok=True)
+    summary.write_text(json.dumps(records, indent=2))
+    return records
 
 
 def main() -> None:
@@ -182,8 +186,6 @@ def main() -> None:
     task = args.task or (None if args.stores else "Can")
     slices: dict[str, tuple[slice, slice]] = {}
     records = accumulate(OUT / "summary.json", [store_record(path, slices, task) for path in stores], "store")
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "summary.json").write_text(json.dumps(records, indent=2))
     (OUT / "table.txt").write_text(table(records) + "\n")
     print(table(records))
 
