@@ -250,6 +250,10 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["selected"] = {
         arm: [s["rounds"][1][arm]["selected"] for seed in arms for s in seed.values()] for arm in ("baseline", "sime")
     }
+    record["selected_states"] = {
+        arm: [kept_states(s["rounds"][1][arm]["collected"], cfg["threshold"]) for seed in arms for s in seed.values()]
+        for arm in ("baseline", "sime")
+    }
     record["collected"] = {
         arm: [s["rounds"][1][arm]["collected"]["success_rate"] for seed in arms for s in seed.values()]
         for arm in ("baseline", "sime")
@@ -257,6 +261,13 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     record["wall_s"] = [sum(u["wall_s"]) for u in units]
     record["setting"] = {"denoiser": record["denoiser"], "train_steps": cfg["train"]["iterations"]}
     return record
+
+
+def kept_states(collected: dict[str, Any], threshold: float) -> int:
+    """How many collection states inter-demo selection kept successes from: solved at least once,
+    below ``threshold`` (Sec. IV-B), as ``results.json`` records a collection."""
+    rates = success_per_state(collected)
+    return int(((rates > 0) & (rates < threshold)).sum())
 
 
 def failures_closed(pi0: Any, arm: Any) -> np.ndarray:
@@ -501,7 +512,8 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         in_sample = "/".join(f"{r['in_sample'][a]:.3f}" for a in ARMS) if r["in_sample"] else "not measured"
         lines.append(
             f"{row_label(r)}: pi0 per seed {' '.join(f'{v:.3f}' for v in r['pi0_per_seed'])}; in-sample pi0/base/SIME "
-            f"{in_sample}; selected base {r['selected']['baseline']} SIME {r['selected']['sime']}; "
+            f"{in_sample}; selected base {r['selected']['baseline']} from {r['selected_states']['baseline']} states, "
+            f"SIME {r['selected']['sime']} from {r['selected_states']['sime']}; "
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
         lines.append(closed_line(r))
