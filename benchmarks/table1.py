@@ -376,15 +376,17 @@ def units_for_the_paper_gap(grids: list[list[np.ndarray]]) -> dict[str, Any]:
 def demos_only_control(units: list[dict[str, Any]], grids: list[np.ndarray]) -> dict[str, Any]:
     """The retraining control of fine-tuning units (:func:`run_demos_only`), over the units that
     have one (it runs after its unit, so the last unit may lack it for a while): its held-out
-    success and each arm's paired difference from it on those units (what selection bought)."""
+    success, overall and on π0's hard and easy states, and each arm's paired difference from it on those units (what selection bought)."""
     have = [i for i, u in enumerate(units) if "demos_only" in u]
     if not have:
         return {"demos_only": None}
     control = np.stack([success_per_state(units[i]["demos_only"]) for i in have])
     boot = bootstrap_means([*(g[have] for g in grids), control])
+    hard = grids[0][have] < 0.5  # by_pi0_difficulty's split: did the extra steps alone move either part?
     return {
         "demos_only_seeds": [int(s) for i in have for s in units[i]["results"]["seeds"]],
         "demos_only": float(control.mean()),
+        "demos_only_hard_easy": [float(control[m].mean()) if m.any() else None for m in (hard, ~hard)],
         "demos_only_ci": list(interval(boot[:, 3])),
         **{f"{arm}_minus_demos_only_ci": list(interval(boot[:, i] - boot[:, 3])) for i, arm in ((1, "baseline"), (2, "sime"))},
     }
@@ -521,7 +523,8 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             lines.append(
                 f"{row_label(r)}: retraining control (pi0 fine-tuned on the demos alone, same steps; "
                 f"seeds {r['demos_only_seeds']}) {with_ci(r, 'demos_only')}; baseline - control {signed(r['baseline_minus_demos_only_ci'])}, "
-                f"SIME - control {signed(r['sime_minus_demos_only_ci'])}"
+                f"SIME - control {signed(r['sime_minus_demos_only_ci'])}; control on pi0's hard / easy states "
+                + " / ".join("-" if v is None else f"{v:.3f}" for v in r["demos_only_hard_easy"])
             )
         lines.append(difficulty_line(row_label(r), r["by_pi0_difficulty"]))
         if r["by_pi0_difficulty_in_sample"]:
