@@ -69,6 +69,8 @@ PAPER_GAP = 0.123 - 0.056
 # Below this π0 success a task's relative gain is noise (Square's 0.038: one point of absolute
 # success is +26 %), so the average increment is also given without such tasks.
 MIN_PI0 = 0.1
+# A state is hard for π0 below the selection rule's θ: where the arms' gains are split by difficulty.
+HARD_BELOW = 0.5
 STRONG_PI0 = f"pi0_at_least_{MIN_PI0}"  # average.json's key for that average
 
 # Where every unit departs from the paper protocol, and why:
@@ -246,18 +248,12 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
         # On the collection states the split is by the states selection targets: the direct test.
         record["by_pi0_difficulty_in_sample"] = by_pi0_difficulty(in_sample)
         record["in_sample"] = {arm: float(g.mean()) for arm, g in zip(ARMS, in_sample)}
-    arms = [u["results"]["seeds"] for u in units]
-    record["selected"] = {
-        arm: [s["rounds"][1][arm]["selected"] for seed in arms for s in seed.values()] for arm in ("baseline", "sime")
-    }
+    round1 = {arm: [s["rounds"][1][arm] for u in units for s in u["results"]["seeds"].values()] for arm in ("baseline", "sime")}
+    record["selected"] = {arm: [e["selected"] for e in entries] for arm, entries in round1.items()}
     record["selected_states"] = {
-        arm: [kept_states(s["rounds"][1][arm]["collected"], cfg["threshold"]) for seed in arms for s in seed.values()]
-        for arm in ("baseline", "sime")
+        arm: [kept_states(e["collected"], cfg["threshold"]) for e in entries] for arm, entries in round1.items()
     }
-    record["collected"] = {
-        arm: [s["rounds"][1][arm]["collected"]["success_rate"] for seed in arms for s in seed.values()]
-        for arm in ("baseline", "sime")
-    }
+    record["collected"] = {arm: [e["collected"]["success_rate"] for e in entries] for arm, entries in round1.items()}
     record["wall_s"] = [sum(u["wall_s"]) for u in units]
     record["setting"] = {"denoiser": record["denoiser"], "train_steps": cfg["train"]["iterations"]}
     return record
@@ -280,7 +276,7 @@ def failures_closed(pi0: Any, arm: Any) -> np.ndarray:
         return np.where(pi0 < 1, (arm - pi0) / (1 - pi0), np.nan)
 
 
-def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[str, Any]:
+def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = HARD_BELOW) -> dict[str, Any]:
     """Each arm's success (held-out or in-sample, whichever ``grids`` hold) on the states π0
     rarely solves (success < ``threshold``, the selection rule's θ) and on the rest, pooled
     over seeds: where the gains come from. Both arms regress towards the mean on states
@@ -313,7 +309,7 @@ def by_pi0_difficulty(grids: list[np.ndarray], threshold: float = 0.5) -> dict[s
     return parts
 
 
-def difficulty_over_tasks(grids: list[list[np.ndarray]], threshold: float = 0.5) -> dict[str, Any]:
+def difficulty_over_tasks(grids: list[list[np.ndarray]], threshold: float = HARD_BELOW) -> dict[str, Any]:
     """SIME − baseline on the states π0 solves < ``threshold`` and on the rest (as
     :func:`by_pi0_difficulty` splits one task), averaged over tasks with equal weight, each task's
     seeds and states resampled on its own as the average increment's are: one task's hard
@@ -373,16 +369,18 @@ def units_for_the_paper_gap(grids: list[list[np.ndarray]]) -> dict[str, Any]:
     }
 
 
-def demos_only_control(units: list[dict[str, Any]], grids: list[np.ndarray]) -> dict[str, Any]:
+def demos_only_control(units: list[dict[str, Any]], grids: list[np.ndarray], threshold: float = HARD_BELOW) -> dict[str, Any]:
     """The retraining control of fine-tuning units (:func:`run_demos_only`), over the units that
     have one (it runs after its unit, so the last unit may lack it for a while): its held-out
-    success, overall and on π0's hard and easy states, and each arm's paired difference from it on those units (what selection bought)."""
+    success, overall and on π0's hard and easy states (:func:`by_pi0_difficulty`'s split, so a
+    unit shows whether the extra steps alone moved either part), and each arm's paired
+    difference from it on those units (what selection bought)."""
     have = [i for i, u in enumerate(units) if "demos_only" in u]
     if not have:
         return {"demos_only": None}
     control = np.stack([success_per_state(units[i]["demos_only"]) for i in have])
     boot = bootstrap_means([*(g[have] for g in grids), control])
-    hard = grids[0][have] < 0.5  # by_pi0_difficulty's split: did the extra steps alone move either part?
+    hard = grids[0][have] < threshold
     return {
         "demos_only_seeds": [int(s) for i in have for s in units[i]["results"]["seeds"]],
         "demos_only": float(control.mean()),
