@@ -23,7 +23,13 @@ evaluation states only, not training noise: compare π0 across seeds for that.
 
 A fine-tuning unit's arms train more steps than π0 had, which alone can move success;
 ``--demos-only`` adds the control that separates that from what selection bought: π0
-fine-tuned as the arms are, on the demos alone (:func:`run_demos_only`).
+fine-tuned as the arms are, on the demos alone (:func:`run_demos_only`). It may start as
+soon as π0 has trained, beside the unit (``OMP_NUM_THREADS=1``, on the core π0's evaluation
+leaves idle).
+
+A U-Net unit (~5 h) outlasts a 3-hour session, whose successor gets a fresh checkout
+without ``runs/``: ``benchmarks/carry.py`` packs the unfinished run folder into
+``benchmarks/inflight/`` to commit, and unpacks it where the same command resumes.
 """
 
 from __future__ import annotations
@@ -40,10 +46,12 @@ import modes
 import numpy as np
 
 from sime.config import ImproveConfig
+from sime.diffusion.train import trained_steps
 from sime.envs.experts import MetaWorldWallExpert
 from sime.loop import ImproveRun, run_improve
 from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd, units_for_power
 from sime.protocol import paper_config
+from sime.storage import count_episodes
 
 HERE = Path(__file__).parent
 OUT = HERE / "results" / "table1"
@@ -163,19 +171,30 @@ def wall_clock(run: Path, name: str = "wall_s") -> Iterator[list[float]]:
 
 
 def run_demos_only(task: str, seed: int, denoiser: str, demos: int | None = None) -> Path:
-    """Add the retraining control (:meth:`sime.loop.ImproveRun.demos_only`) to a finished
-    fine-tuning unit: its round-1 policy fine-tuned on the demos alone, evaluated on the same
-    held-out states, written into the unit's results file as ``demos_only``."""
+    """Add the retraining control (:meth:`sime.loop.ImproveRun.demos_only`) to a fine-tuning
+    unit: its round-1 policy fine-tuned on the demos alone, evaluated on the same held-out
+    states, written into the unit's results file as ``demos_only``. It needs only π0, so it may
+    run beside the unit once π0 has trained, on the core π0's evaluation leaves idle; then the
+    unit writes it into its file when it finishes (:func:`control_finished`). Returns the file
+    written, or the run folder where the unit has not finished yet."""
     name = unit_name(task, seed, denoiser, demos)
-    out, run = OUT / "units" / f"{name}.json", RUNS / name
-    if not out.exists():
-        raise SystemExit(f"{out} does not exist: run the unit first (same command without --demos-only)")
+    config, out, run = unit_config(task, seed, denoiser, demos), OUT / "units" / f"{name}.json", RUNS / name
+    if not out.exists() and trained_steps(run / f"seed{seed}/round0/init/policy.pt") < config.iterations(0):
+        raise SystemExit(f"pi0 of {name} has not finished training: run the unit first (same command without --demos-only)")
     with wall_clock(run, "demos_only_wall_s") as sessions:
-        evaluation = ImproveRun(unit_config(task, seed, denoiser, demos), run).demos_only(seed)
+        evaluation = ImproveRun(config, run).demos_only(seed)
+    if not out.exists():
+        return run
     unit = json.loads(out.read_text())
     unit.update(demos_only=evaluation, demos_only_wall_s=sessions)
     out.write_text(json.dumps(unit, indent=2))
     return out
+
+
+def control_finished(run: Path, seed: int, config: ImproveConfig) -> bool:
+    """Whether the retraining control of ``run`` has written all its evaluation episodes."""
+    folder = run / f"seed{seed}/round1/demos_only"
+    return all(count_episodes(folder / f"{store}.hdf5") == n for store, n in config.evaluation_stores().items())
 
 
 def denoiser_of(config: dict[str, Any]) -> str:
@@ -196,6 +215,8 @@ def run_unit(task: str, seed: int, parallel_arms: bool = False, denoiser: str = 
     out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
     if task in MetaWorldWallExpert.STRATEGIES:  # the routes need the run folder's episodes
         modes.write_unit(run)
+    if control_finished(run, seed, unit_config(task, seed, denoiser, demos)):  # it ran beside the unit
+        run_demos_only(task, seed, denoiser, demos)  # replays its files into the unit's
     return out
 
 
@@ -621,7 +642,9 @@ if __name__ == "__main__":
     parser.add_argument("--parallel-arms", action="store_true", help="after pi0, one process per arm (2 cores)")
     parser.add_argument("--denoiser", choices=sorted(DENOISERS), default="mlp", help="the unit's denoiser (see DENOISERS)")
     parser.add_argument("--demos", type=int, help="demonstrations (default: the protocol's for the task)")
-    parser.add_argument("--demos-only", action="store_true", help="add the retraining control to a finished fine-tuning unit")
+    parser.add_argument(
+        "--demos-only", action="store_true", help="add the retraining control to a fine-tuning unit whose pi0 has trained"
+    )
     parser.add_argument("--report", action="store_true", help="only gather the finished units")
     args = parser.parse_args()
     if args.task and args.demos_only:
