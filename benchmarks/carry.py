@@ -70,7 +70,7 @@ def pack(run: Path, out_dir: Path = INFLIGHT) -> Path:
             tar.addfile(info, buffer)
             slimmed.append(arcname)
         note = json.dumps({"packed_at_commit": commit, "slimmed_checkpoints": slimmed}, indent=2).encode()
-        info = tarfile.TarInfo(f"{run.name}/carry.json")
+        info = tarfile.TarInfo(f"{run.name}/carry.json")  # mtime 0: never the newest file wall_clock reads
         info.size = len(note)
         tar.addfile(info, io.BytesIO(note))
     out.with_suffix(".tmp").replace(out)
