@@ -48,10 +48,9 @@ import numpy as np
 from sime.config import ImproveConfig
 from sime.diffusion.train import trained_steps
 from sime.envs.experts import MetaWorldWallExpert
-from sime.loop import ImproveRun, run_improve
+from sime.loop import ImproveRun, evaluated, run_improve
 from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd, units_for_power
 from sime.protocol import paper_config
-from sime.storage import count_episodes
 
 HERE = Path(__file__).parent
 OUT = HERE / "results" / "table1"
@@ -193,8 +192,7 @@ def run_demos_only(task: str, seed: int, denoiser: str, demos: int | None = None
 
 def control_finished(run: Path, seed: int, config: ImproveConfig) -> bool:
     """Whether the retraining control of ``run`` has written all its evaluation episodes."""
-    folder = run / f"seed{seed}/round1/demos_only"
-    return all(count_episodes(folder / f"{store}.hdf5") == n for store, n in config.evaluation_stores().items())
+    return evaluated(run / f"seed{seed}/round1/demos_only", config)
 
 
 def denoiser_of(config: dict[str, Any]) -> str:
@@ -205,17 +203,17 @@ def denoiser_of(config: dict[str, Any]) -> str:
 def run_unit(task: str, seed: int, parallel_arms: bool = False, denoiser: str = "mlp", demos: int | None = None) -> Path:
     """Run (or resume) one unit; on success write its results and total wall time.
     ``parallel_arms`` plays the baseline and SIME arms in a process each (same results)."""
-    name = unit_name(task, seed, denoiser, demos)
+    name, config = unit_name(task, seed, denoiser, demos), unit_config(task, seed, denoiser, demos)
     run = RUNS / name
     run.mkdir(parents=True, exist_ok=True)
     with wall_clock(run) as sessions:
-        results = run_improve(unit_config(task, seed, denoiser, demos), run, parallel_arms=parallel_arms)
+        results = run_improve(config, run, parallel_arms=parallel_arms)
     out = OUT / "units" / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
     if task in MetaWorldWallExpert.STRATEGIES:  # the routes need the run folder's episodes
         modes.write_unit(run)
-    if control_finished(run, seed, unit_config(task, seed, denoiser, demos)):  # it ran beside the unit
+    if control_finished(run, seed, config):  # it ran beside the unit
         run_demos_only(task, seed, denoiser, demos)  # replays its files into the unit's
     return out
 

@@ -295,8 +295,7 @@ class ImproveRun:
 
     def _arm_played(self, seed: int, arm: str) -> bool:
         """Whether ``arm`` of ``seed`` wrote its last files: the last round's evaluations, all episodes in."""
-        last = self.out / f"seed{seed}/round{self.config.rounds}/{arm}"
-        return all(count_episodes(last / f"{name}.hdf5") == n for name, n in self.config.evaluation_stores().items())
+        return evaluated(self.out / f"seed{seed}/round{self.config.rounds}/{arm}", self.config)
 
     def _replayed(
         self, seed: int, round_: int, name: Path, exploration: Exploration, meta: dict, stop: Callable | None
@@ -346,6 +345,11 @@ class ImproveRun:
         tmp = self.out / ".results.json.tmp"
         tmp.write_text(json.dumps(results, indent=2))
         tmp.replace(self.out / "results.json")
+
+
+def evaluated(folder: Path, config: ImproveConfig) -> bool:
+    """Whether the policy folder ``folder`` of a run under ``config`` holds all its evaluation episodes."""
+    return all(count_episodes(folder / f"{name}.hdf5") == n for name, n in config.evaluation_stores().items())
 
 
 def _play_arm(
