@@ -122,21 +122,26 @@ def test_gemm_conv_follows_weight_updates():
     groups=st.integers(1, 4),
     per_group=st.integers(1, 8),
     length=st.integers(1, 20),
+    shift=st.floats(-50.0, 50.0),  # past |mean|/std ≈ 1000 the one-pass variance is noise, see the docstring
     seed=st.integers(0, 2**16),
 )
-@example(batch=4, groups=2, per_group=1, length=2, seed=1)
-def test_channels_last_group_norm_equals_group_norm(batch, groups, per_group, length, seed):
+@example(batch=4, groups=2, per_group=1, length=2, shift=0.0, seed=1)
+@example(batch=1, groups=1, per_group=1, length=2, shift=0.0, seed=2720)  # two values 1e-3 apart, mean −1.37
+def test_channels_last_group_norm_equals_group_norm(batch, groups, per_group, length, shift, seed):
     assume(per_group * length > 1)  # torch's group norm needs two values a group
     torch.manual_seed(seed)
     norm = GroupNorm(groups, groups * per_group)
     torch.nn.init.normal_(norm.weight), torch.nn.init.normal_(norm.bias)
-    x = torch.randn(batch, length, groups * per_group).transpose(1, 2)  # (B, C, L) in channels-last memory
+    x = (torch.randn(batch, length, groups * per_group) + shift).transpose(1, 2)  # (B, C, L), channels-last
     with torch.no_grad():
         fast = norm(x)
     reference = torch.nn.functional.group_norm(x.contiguous(), groups, norm.weight, norm.bias)
-    # Groups of two values normalize to ±1 through a float32 variance that the two kernels sum in
-    # different orders: 2.5e-5 apart was found (batch=4, groups=2, per_group=1, length=2, seed=1).
-    torch.testing.assert_close(fast, reference, atol=1e-4, rtol=1e-4)
+    # The NHWC kernel's one-pass float32 variance E[x²] − E[x]² loses u·mean²/var of it (u = 2⁻²⁴), so
+    # the tolerance grows with each group's conditioning; 256 is 2.5× the worst of 4,000 random cases.
+    grouped = x.double().reshape(batch, groups, -1)
+    conditioning = 1 + grouped.mean(-1) ** 2 / (grouped.var(-1, unbiased=False) + norm.eps)
+    lost = 256 * 2.0**-24 * conditioning.repeat_interleave(per_group, 1)[..., None] * norm.weight.abs()[:, None]
+    assert ((fast - reference).abs() <= 1e-4 * (1 + reference.abs()) + lost).all()
 
 
 @settings(max_examples=30, deadline=None)

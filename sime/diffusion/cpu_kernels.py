@@ -67,6 +67,12 @@ class ChannelsLastGroupNorm(nn.GroupNorm):
     The GEMM convolution returns a (B, L, C) tensor seen as (B, C, L). Torch's NHWC group-norm
     kernel normalizes it without the transposing copy that the plain kernel makes, and the next
     convolution's windows then need none either: 7–10 % off a batch-50 forward here.
+
+    That kernel takes the variance in one float32 pass, E[x²] − E[x]², so it is exact only while
+    a group's mean is not large beside its spread: 7e-5 off float64 at |mean|/std = 10, 4e-3 at
+    100, and past about 1000 the variance is lost to rounding altogether. In a trained Can U-Net
+    the largest |mean|/std over every group-norm input of a DDIM-20 sample was 1.5 (100 demo
+    windows), where both kernels are about 1e-6 off float64.
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
