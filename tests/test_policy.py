@@ -137,7 +137,8 @@ def test_channels_last_group_norm_equals_group_norm(batch, groups, per_group, le
         fast = norm(x)
     reference = torch.nn.functional.group_norm(x.contiguous(), groups, norm.weight, norm.bias)
     # The NHWC kernel's one-pass float32 variance E[x²] − E[x]² loses u·mean²/var of it (u = 2⁻²⁴), so
-    # the tolerance grows with each group's conditioning; 256 is 2.5× the worst of 4,000 random cases.
+    # the tolerance grows with each group's conditioning. 256 is 2.5× the worst ratio of 4,000 draws with
+    # log-uniform |shift| up to 1000; 9,000 hypothesis draws within ±50 stayed under it.
     grouped = x.double().reshape(batch, groups, -1)
     conditioning = 1 + grouped.mean(-1) ** 2 / (grouped.var(-1, unbiased=False) + norm.eps)
     lost = 256 * 2.0**-24 * conditioning.repeat_interleave(per_group, 1)[..., None] * norm.weight.abs()[:, None]
