@@ -221,7 +221,6 @@ class EpisodeStore:
             self.env_args = read_env_args(self.path)
         self._keys = {ep.key for ep in self._consolidated}
         self._part_files: list[Path] = []
-        self.parts.mkdir(parents=True, exist_ok=True)
         for leftover in self.parts.glob(".*.tmp"):
             leftover.unlink()  # an episode that was in flight when the writer died
         for part in sorted(self.parts.glob("*.hdf5")):
@@ -255,6 +254,7 @@ class EpisodeStore:
         if key in self._keys:
             raise ValueError(f"{self.path} already holds the episode of initial state {key[0]}, attempt {key[1]}")
         number = int(self._part_files[-1].stem) + 1 if self._part_files else 0
+        self.parts.mkdir(parents=True, exist_ok=True)
         part = write_hdf5(self.parts / f"{number:08d}.hdf5", [episode], self.env_args)
         self._part_files.append(part)
         self._keys.add(key)
@@ -267,10 +267,12 @@ class EpisodeStore:
         return self._consolidated + [read_hdf5(part)[0] for part in self._part_files]
 
     def consolidate(self, masks: Mapping[str, Sequence[int]] | None = None) -> Path:
-        """Write every episode into the robomimic file at ``path`` and drop the parts."""
+        """Write every episode into the robomimic file at ``path`` and drop the parts (and their folder, once empty)."""
         self._consolidated = self.episodes()
         write_hdf5(self.path, self._consolidated, self.env_args, masks)
         for part in self._part_files:
             part.unlink(missing_ok=True)
         self._part_files = []
+        if self.parts.is_dir() and not any(self.parts.iterdir()):
+            self.parts.rmdir()  # set-aside .corrupt parts keep the folder, for a person to look at
         return self.path

@@ -103,7 +103,7 @@ def test_store_consolidates_and_refuses_duplicates(tmp_path):
     store = EpisodeStore(tmp_path / "run.hdf5", env_args={"env_name": "Lift"})
     store.extend(eps[:4])
     store.consolidate()
-    assert not list(store.parts.glob("*.hdf5"))
+    assert not store.parts.exists()
     store = EpisodeStore(tmp_path / "run.hdf5")
     store.extend(eps[4:])
     with pytest.raises(ValueError, match="already holds the episode of initial state 0, attempt 1"):
