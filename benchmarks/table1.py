@@ -79,9 +79,11 @@ MIN_PI0 = 0.1
 # A state is hard for π0 below the selection rule's θ: where the arms' gains are split by difficulty.
 HARD_BELOW = 0.5
 STRONG_PI0 = f"pi0_at_least_{MIN_PI0}"  # average.json's key for that average
-# The U-Net on fewer demos than the protocol's: the rows chosen for headroom, where pi0 is
-# state-decided and below 0.6 (benchmarks/RESULTS.md), averaged apart from the main rows.
-UNET_FEW_DEMOS = "unet_few_demos"  # average.json's key for their average
+# The U-Net rows chosen for headroom, each named before it ran (benchmarks/RESULTS.md): the
+# U-Net's pi0 on Can-20 solved 0.87, leaving few hard states, so Can and Lift cut their demos;
+# on pick-place-wall the U-Net's pi0 already solves 0.31 on the protocol's 10 (results/diversity).
+HEADROOM_ROWS = {("Can", "unet", 10), ("Lift", "unet", 5), ("pick-place-wall-v3", "unet", 10)}
+UNET_HEADROOM = "unet_headroom"  # average.json's key for their average
 
 # Where every unit departs from the paper protocol, and why:
 COMMON: dict[str, Any] = {
@@ -455,9 +457,9 @@ def report() -> str:
         "tasks": [records[i]["task"] for i in strong],
         **difficulty_over_tasks([grids[i] for i in strong]),
     }
-    few = [i for i, r in enumerate(records) if is_unet_few_demos(r)]
-    if few:
-        average[UNET_FEW_DEMOS] = average_increment([records[i] for i in few], [grids[i] for i in few])
+    headroom = [i for i, r in enumerate(records) if (r["task"], r["denoiser"], r["demos"]) in HEADROOM_ROWS]
+    if headroom:
+        average[UNET_HEADROOM] = average_increment([records[i] for i in headroom], [grids[i] for i in headroom])
     (OUT / "average.json").write_text(json.dumps(average, indent=2))
     text = table_text(records, average)
     (OUT / "table.txt").write_text(text + "\n")
@@ -468,11 +470,6 @@ def report() -> str:
 def is_main(record: dict[str, Any]) -> bool:
     """Whether a record is one of the table's main rows: the MLP on the protocol's demos."""
     return record["denoiser"] == "mlp" and record["demos"] == default_demos(record["task"])
-
-
-def is_unet_few_demos(record: dict[str, Any]) -> bool:
-    """Whether a record is a U-Net row on fewer demos than the protocol's (a headroom row)."""
-    return record["denoiser"] == "unet" and record["demos"] < default_demos(record["task"])
 
 
 def row_label(record: dict[str, Any]) -> str:
@@ -531,9 +528,9 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
     if STRONG_PI0 in average:
         part = average[STRONG_PI0]
         lines.append(average_line(part, f"over the {len(part['tasks'])} whose pi0 >= {MIN_PI0}"))
-    if UNET_FEW_DEMOS in average:
-        part = average[UNET_FEW_DEMOS]
-        lines.append(average_line(part, f"over the {len(part['tasks'])} U-Net row(s) on fewer demos {part['tasks']}"))
+    if UNET_HEADROOM in average:
+        part = average[UNET_HEADROOM]
+        lines.append(average_line(part, f"over the {len(part['tasks'])} U-Net headroom row(s) {part['tasks']}"))
     lines.append(difficulty_over_tasks_line(average["by_pi0_difficulty"]))
     if "units_for_paper_gap" in average:
         lines.append(
