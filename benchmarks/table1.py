@@ -505,10 +505,11 @@ def average_line(average: dict[str, Any], over: str) -> str:
 
 
 def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
+    width = max([20, *(len(row_label(r)) + 1 for r in records)])
     lines = [
         "Table I at CPU scale: success on held-out states (95% bootstrap CI over seeds and states);",
         "paper: 4 seeds, 100 x 5 (its baseline and SIME numbers are round 1 of the same loop)",
-        f"{'task':<20}{'seeds':>6}{'states':>9}  {'pi0':>20}  {'baseline':>27}  {'SIME':>27}  {'SIME-base CI':>16}  paper pi0/base/SIME",
+        f"{'task':<{width}}{'seeds':>6}{'states':>9}  {'pi0':>20}  {'baseline':>27}  {'SIME':>27}  {'SIME-base CI':>16}  paper pi0/base/SIME",
     ]
     for r in records:
         cells = []
@@ -518,12 +519,12 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         diff = signed(r["sime_minus_baseline_ci"])
         paper = "/".join(f"{v:.3f}" for v in PAPER[r["task"]]) if r["task"] in PAPER else "-"
         lines.append(
-            f"{row_label(r):<20}{len(r['seeds']):>6}{r['eval_states']:>5}x{r['eval_attempts']:<3}  "
+            f"{row_label(r):<{width}}{len(r['seeds']):>6}{r['eval_states']:>5}x{r['eval_attempts']:<3}  "
             f"{cells[0]:>20}  {cells[1]:>27}  {cells[2]:>27}  {diff:>16}  {paper}"
         )
     for task, paper in PAPER.items():
         if task not in {r["task"] for r in records}:
-            lines.append(f"{task:<20}not run: {NOT_RUN[task]} (paper pi0/base/SIME {'/'.join(f'{v:.3f}' for v in paper)})")
+            lines.append(f"{task:<{width}}not run: {NOT_RUN[task]} (paper pi0/base/SIME {'/'.join(f'{v:.3f}' for v in paper)})")
     lines.append(average_line(average, f"over the {len(average['tasks'])} MLP task(s)"))
     if STRONG_PI0 in average:
         part = average[STRONG_PI0]
