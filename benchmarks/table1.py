@@ -398,18 +398,43 @@ def demos_only_control(units: list[dict[str, Any]], grids: list[np.ndarray], thr
     have one (it runs after its unit, so the last unit may lack it for a while): its held-out
     success, overall and on π0's hard and easy states (:func:`by_pi0_difficulty`'s split, so a
     unit shows whether the extra steps alone moved either part), and each arm's paired
-    difference from it on those units (what selection bought)."""
+    difference from it on those units (what selection bought). Where every such unit also
+    evaluated the control in sample, the same under ``demos_only_in_sample``."""
     have = [i for i, u in enumerate(units) if "demos_only" in u]
     if not have:
         return {"demos_only": None}
-    control = np.stack([success_per_state(units[i]["demos_only"]) for i in have])
-    boot = bootstrap_means([*(g[have] for g in grids), control])
-    hard = grids[0][have] < threshold
-    return {
+    out = {
         "demos_only_seeds": [int(s) for i in have for s in units[i]["results"]["seeds"]],
+        **against_control([success_per_state(units[i]["demos_only"]) for i in have], [g[have] for g in grids], threshold),
+    }
+    if all("in_sample" in units[i]["demos_only"] for i in have) and all(
+        units[i]["results"]["config"]["in_sample_eval"] for i in have
+    ):
+        in_sample = arm_grids([units[i] for i in have], in_sample=True)
+        control = [success_per_state(units[i]["demos_only"]["in_sample"]) for i in have]
+        out["demos_only_in_sample"] = against_control(control, in_sample, threshold)
+    return out
+
+
+def control_line(c: dict[str, Any]) -> str:
+    """One evaluation of :func:`against_control` as ``table.txt`` prints it."""
+    return (
+        f"{with_ci(c, 'demos_only')} (minus pi0 {signed(c['demos_only_minus_pi0_ci'])}); baseline - control "
+        f"{signed(c['baseline_minus_demos_only_ci'])}, SIME - control {signed(c['sime_minus_demos_only_ci'])}; "
+        "control on pi0's hard / easy states " + " / ".join("-" if v is None else f"{v:.3f}" for v in c["demos_only_hard_easy"])
+    )
+
+
+def against_control(control: list[np.ndarray], grids: list[np.ndarray], threshold: float) -> dict[str, Any]:
+    """:func:`demos_only_control`'s numbers for one evaluation (held out or in sample)."""
+    control = np.stack(control)
+    boot = bootstrap_means([*grids, control])
+    hard = grids[0] < threshold
+    return {
         "demos_only": float(control.mean()),
         "demos_only_hard_easy": [float(control[m].mean()) if m.any() else None for m in (hard, ~hard)],
         "demos_only_ci": list(interval(boot[:, 3])),
+        "demos_only_minus_pi0_ci": list(interval(boot[:, 3] - boot[:, 0])),
         **{f"{arm}_minus_demos_only_ci": list(interval(boot[:, i] - boot[:, 3])) for i, arm in ((1, "baseline"), (2, "sime"))},
     }
 
@@ -551,10 +576,10 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
         if r["demos_only"] is not None:
             lines.append(
                 f"{row_label(r)}: retraining control (pi0 fine-tuned on the demos alone, same steps; "
-                f"seeds {r['demos_only_seeds']}) {with_ci(r, 'demos_only')}; baseline - control {signed(r['baseline_minus_demos_only_ci'])}, "
-                f"SIME - control {signed(r['sime_minus_demos_only_ci'])}; control on pi0's hard / easy states "
-                + " / ".join("-" if v is None else f"{v:.3f}" for v in r["demos_only_hard_easy"])
+                f"seeds {r['demos_only_seeds']}) {control_line(r)}"
             )
+        if r.get("demos_only_in_sample"):
+            lines.append(f"{row_label(r)} in-sample: retraining control {control_line(r['demos_only_in_sample'])}")
         lines.append(difficulty_line(row_label(r), r["by_pi0_difficulty"]))
         if r["by_pi0_difficulty_in_sample"]:
             lines.append(difficulty_line(f"{row_label(r)} in-sample", r["by_pi0_difficulty_in_sample"]))
