@@ -78,6 +78,9 @@ class ImproveConfig:
         finetune: start π_{r+1} from π_r's weights instead of from scratch.
         finetune_iterations: with ``finetune``, the steps of each π_{r+1} (π0 still trains
             ``train.iterations``); null: ``train.iterations``.
+        keep_normalizers: with ``finetune``, π_{r+1} keeps π_r's observation and action
+            normalizers instead of refitting them on the demos and selected data; refitting
+            remaps every input and target the starting weights learned on.
         train: optimization settings of every policy.
         policy: DiffusionPolicyConfig overrides, e.g. {"denoiser": "mlp", "horizon": 20}.
         max_episode_steps: episode limit; null: the task's own.
@@ -115,6 +118,7 @@ class ImproveConfig:
     baseline: Exploration = dataclasses.field(default_factory=Exploration)
     finetune: bool = False
     finetune_iterations: int | None = None
+    keep_normalizers: bool = False
     train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(iterations=1000, lr=1e-3))
     policy: dict[str, Any] = dataclasses.field(default_factory=dict)
     max_episode_steps: int | None = None
@@ -165,6 +169,8 @@ class ImproveConfig:
             raise ValueError(f"max_episode_steps must be positive, got {self.max_episode_steps!r}")
         if self.finetune_iterations is not None and (not self.finetune or self.finetune_iterations < 1):
             raise ValueError(f"finetune_iterations needs finetune and a positive count, got {self.finetune_iterations!r}")
+        if self.keep_normalizers and not self.finetune:
+            raise ValueError("keep_normalizers needs finetune: a policy trained from scratch has no normalizers to keep")
         self.policy = check_overrides(DiffusionPolicyConfig, self.policy, "policy", exclude=DATA_FIELDS)
 
     @property

@@ -141,7 +141,8 @@ class ImproveRun:
         training_seed = seed + (self.config.retrain_offset if round_ > 0 else 0)
         torch.manual_seed(training_seed)
         policy = DiffusionPolicy(config)
-        if init is not None and self.config.finetune:
+        tuned = init is not None and self.config.finetune
+        if tuned:
             policy.load_state_dict(load_policy(init).state_dict())
         train(
             policy,
@@ -151,6 +152,7 @@ class ImproveRun:
             progress=self.progress,
             metadata={"task": self.config.task, **camera_metadata(data, config)},
             desc=_label(path.relative_to(self.out).parent, "train"),
+            fit_normalizers=not (tuned and self.config.keep_normalizers),
         )
         return path
 

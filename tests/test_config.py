@@ -30,6 +30,7 @@ BAD = [
     ("{bad", "--set is not valid JSON"),
     ('{"finetune_iterations": 500}', "finetune_iterations needs finetune and a positive count, got 500"),
     ('{"finetune": true, "finetune_iterations": 0}', "finetune_iterations needs finetune and a positive count, got 0"),
+    ('{"keep_normalizers": true}', "keep_normalizers needs finetune"),
 ]
 
 

@@ -234,6 +234,14 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert keys[0] == keys[1] and len(control["per_state_successes"]) == TINY_LOOP["eval_states"]
     with pytest.raises(ValueError, match="needs finetune=True"):
         ImproveRun(cfg, tmp_path, progress=False).demos_only(0)
+    # A fine-tune refits the normalizers on its data unless told to keep π0's.
+    pi0 = ablation / "seed0/round0/init/policy.pt"
+    data = read_hdf5(ablation / "demos.hdf5") + later
+    maps = {}
+    for keep in (False, True):
+        run = ImproveRun(dataclasses.replace(one_arm, keep_normalizers=keep), tmp_path / f"keep{keep}", progress=False)
+        maps[keep] = load_policy(run.policy(0, 1, "sime", data, pi0)).obs_normalizer.scale
+    assert torch.equal(maps[True], load_policy(pi0).obs_normalizer.scale) and not torch.equal(maps[False], maps[True])
     assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
 
 

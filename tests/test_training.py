@@ -112,6 +112,20 @@ def test_bf16_training_learns_like_fp32_and_keeps_fp32_weights():
         TrainConfig(precision="fp16")
 
 
+def test_a_fine_tune_can_keep_the_normalizers_its_weights_learned_on():
+    torch.manual_seed(0)
+    start = train(
+        DiffusionPolicy(**SMALL), WindowDataset(two_mode_episodes(8, seed=2), 2, 8), TrainConfig(iterations=2), progress=False
+    )
+    wider = WindowDataset(two_mode_episodes(8, seed=2) + two_mode_episodes(8, seed=1), 2, 8)  # a wider range
+    buffers = {k: v.clone() for k, v in start.state_dict().items() if "normalizer" in k}
+    for fit, moved in ((False, False), (True, True)):
+        tuned = DiffusionPolicy(**SMALL)
+        tuned.load_state_dict(start.state_dict())  # as ImproveRun starts a fine-tune
+        after = train(tuned, wider, TrainConfig(iterations=2), progress=False, fit_normalizers=fit).state_dict()
+        assert any(not torch.equal(after[k], v) for k, v in buffers.items()) == moved
+
+
 def test_train_runs_on_the_device_it_is_given_and_refuses_one_it_lacks():
     data = WindowDataset(two_mode_episodes(4, seed=1), n_obs_steps=2, horizon=8)
     with pytest.raises(ValueError, match="device must name a torch device.*'gpu'"):

@@ -117,12 +117,14 @@ def train(
     snapshots: Sequence[int] = (),
     metadata: dict[str, Any] | None = None,
     desc: str = "train",
+    fit_normalizers: bool = True,
 ) -> DiffusionPolicy:
     """Train ``policy`` in place and return its EMA copy (the one to evaluate).
 
-    Normalizers are fitted on the dataset unless training resumes from ``checkpoint``,
-    which is written every ``checkpoint_every`` iterations and at the end; an existing
-    checkpoint is resumed from, so a killed run continues where it stopped. At each step
+    ``checkpoint`` is written every ``checkpoint_every`` iterations and at the end; an
+    existing checkpoint is resumed from, so a killed run continues where it stopped.
+    Normalizers are fitted on the dataset, except on a resume or with ``fit_normalizers``
+    False (a fine-tune that keeps the map its starting weights learned on). At each step
     count in ``snapshots`` a copy is also kept beside it (:func:`snapshot_path`), for a
     success-against-training-length curve. ``metadata`` (JSON values, e.g. the task) is saved
     in the checkpoint, for :func:`checkpoint_metadata`. ``desc`` labels the progress bar.
@@ -139,7 +141,8 @@ def train(
     if checkpoint is not None and Path(checkpoint).exists():
         step = _resume(Path(checkpoint), policy, ema, optimizer, scheduler, generator)
     else:
-        policy.fit_normalizers(dataset.all_observations, dataset.all_actions)
+        if fit_normalizers:
+            policy.fit_normalizers(dataset.all_observations, dataset.all_actions)
         ema.load_state_dict(policy.state_dict())
     if config.compile:
         policy.model.compile()  # in place, so state_dict keys (and checkpoints) stay those of the plain module
