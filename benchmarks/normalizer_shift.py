@@ -61,12 +61,10 @@ def arm_shift(pi0: DiffusionPolicy, demos: list[Episode], kept: list[Episode]) -
     data = WindowDataset(demos + kept, c.n_obs_steps, c.horizon, c.obs_keys, c.image_keys)
     refit = copy.deepcopy(pi0)
     refit.fit_normalizers(data.all_observations, data.all_actions)
-    mine = WindowDataset(kept, c.n_obs_steps, c.horizon, c.obs_keys, c.image_keys) if kept else None
-    outside = (
-        float((pi0.obs_normalizer.normalize(mine.all_observations.float()).abs() > 1.0 + 1e-3).any(1).float().mean())
-        if mine
-        else 0.0
-    )
+    outside = 0.0
+    if kept:  # the share of kept steps with some observation beyond π0's range
+        z = pi0.obs_normalizer.normalize(WindowDataset(kept, c.n_obs_steps, c.horizon, c.obs_keys).all_observations.float())
+        outside = float((z.abs() > 1.0 + 1e-3).any(1).float().mean())
     record: dict[str, Any] = {"kept": len(kept), "kept_steps_outside_pi0_obs_range": outside}
     demo_data = WindowDataset(demos, c.n_obs_steps, c.horizon, c.obs_keys, c.image_keys)
     for name, field in (("observations", "all_observations"), ("actions", "all_actions")):
