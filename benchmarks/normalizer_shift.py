@@ -33,10 +33,14 @@ OUT = Path(__file__).parent / "results" / "normalizer_shift"
 BATCHES, BATCH = 20, 256
 
 
-def mean_loss(policy: DiffusionPolicy, data: list[Episode]) -> float:
-    """π0's diffusion loss on ``data``: the same batch indices and noise for every policy."""
+def windows(policy: DiffusionPolicy, episodes: list[Episode]) -> WindowDataset:
+    """``episodes`` cut into the windows ``policy`` trains on."""
     c = policy.config
-    dataset = WindowDataset(data, c.n_obs_steps, c.horizon, c.obs_keys, c.image_keys)
+    return WindowDataset(episodes, c.n_obs_steps, c.horizon, c.obs_keys, c.image_keys)
+
+
+def mean_loss(policy: DiffusionPolicy, dataset: WindowDataset) -> float:
+    """``policy``'s diffusion loss on ``dataset``: the same batch indices and noise for every policy."""
     generator = torch.Generator().manual_seed(0)
     policy.eval()
     with torch.no_grad():
@@ -56,27 +60,24 @@ def spans(data: torch.Tensor) -> np.ndarray:
     return np.where(width < 1e-4, np.nan, width)  # MinMaxNormalizer's eps
 
 
-def arm_shift(pi0: DiffusionPolicy, demos: list[Episode], kept: list[Episode]) -> dict[str, Any]:
-    c = pi0.config
-    data = WindowDataset(demos + kept, c.n_obs_steps, c.horizon, c.obs_keys, c.image_keys)
+def arm_shift(pi0: DiffusionPolicy, demos: WindowDataset, demos_loss: float, data: WindowDataset, kept: int) -> dict[str, Any]:
+    """The shift of one arm: ``data`` holds the demos then the arm's ``kept`` episodes."""
     refit = copy.deepcopy(pi0)
     refit.fit_normalizers(data.all_observations, data.all_actions)
-    outside = 0.0
-    if kept:  # the share of kept steps with some observation beyond π0's range
-        z = pi0.obs_normalizer.normalize(WindowDataset(kept, c.n_obs_steps, c.horizon, c.obs_keys).all_observations.float())
-        outside = float((z.abs() > 1.0 + 1e-3).any(1).float().mean())
-    record: dict[str, Any] = {"kept": len(kept), "kept_steps_outside_pi0_obs_range": outside}
-    demo_data = WindowDataset(demos, c.n_obs_steps, c.horizon, c.obs_keys, c.image_keys)
+    # the kept episodes' steps follow the demos' in the concatenated observations
+    z = pi0.obs_normalizer.normalize(data.all_observations[len(demos.all_observations) :].float())
+    outside = float((z.abs() > 1.0 + 1e-3).any(1).float().mean()) if kept else 0.0
+    record: dict[str, Any] = {"kept": kept, "kept_steps_outside_pi0_obs_range": outside}
     for name, field in (("observations", "all_observations"), ("actions", "all_actions")):
-        before, after = spans(getattr(demo_data, field)), spans(getattr(data, field))
+        before, after = spans(getattr(demos, field)), spans(getattr(data, field))
         record[name] = {
             "span_ratio": [None if np.isnan(a) or np.isnan(b) else float(b / a) for a, b in zip(before, after)],
             "was_constant_now_varies": [int(i) for i in np.flatnonzero(np.isnan(before) & ~np.isnan(after))],
         }
     record["loss"] = {
-        "demos_pi0_map": mean_loss(pi0, demos),
-        "demos_and_kept_pi0_map": mean_loss(pi0, demos + kept),
-        "demos_and_kept_refitted_map": mean_loss(refit, demos + kept),
+        "demos_pi0_map": demos_loss,
+        "demos_and_kept_pi0_map": mean_loss(pi0, data),
+        "demos_and_kept_refitted_map": mean_loss(refit, data),
     }
     return record
 
@@ -90,6 +91,8 @@ def main() -> None:
     config = ImproveConfig.from_file(args.run / "config.json")
     demos = read_hdf5(args.run / "demos.hdf5")
     pi0 = load_policy(args.run / f"seed{args.seed}/round0/init/policy.pt")
+    demo_windows = windows(pi0, demos)
+    demos_loss = mean_loss(pi0, demo_windows)
     arms = {}
     for arm in config.arms:
         store = args.run / f"seed{args.seed}/round0/{arm}/collect.hdf5"
@@ -97,7 +100,8 @@ def main() -> None:
             print(f"skipping {arm}: {store} is not written yet")
             continue
         collected = read_hdf5(store)
-        arms[arm] = arm_shift(pi0, demos, config.selector(collected, demos)(collected))
+        kept = config.selector(collected, demos)(collected)
+        arms[arm] = arm_shift(pi0, demo_windows, demos_loss, windows(pi0, demos + kept), len(kept))
         print(arm, json.dumps(arms[arm]["loss"]), f"kept {arms[arm]['kept']}")
     OUT.mkdir(parents=True, exist_ok=True)
     out = OUT / f"{args.run.name}.json"
