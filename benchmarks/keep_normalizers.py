@@ -1,0 +1,187 @@
+"""The refit confound tested: a Table I unit's two arms fine-tuned again with π0's normalizers kept.
+
+A fine-tuned π1 loads π0's weights and then, by default, refits the min-max normalizers on the
+demos and the kept episodes, so its first steps see inputs and targets mapped otherwise than
+π0 learned them (``benchmarks/normalizer_shift.py`` measures how far). This reruns the round-1
+fine-tunes of both arms of one Table I unit with ``keep_normalizers=True`` from the unit's own
+π0 and round-0 collections (copied from its run folder, so the kept episodes are the same
+ones) and evaluates them on the unit's held-out states; only the map the weights start on
+differs. ``--report`` pairs each such rerun with its Table I unit, state by state.
+
+    OMP_NUM_THREADS=1 python benchmarks/keep_normalizers.py Lift --seed 1 --denoiser unet --demos 5 --parallel-arms
+    python benchmarks/keep_normalizers.py --report
+
+The rerun lives in ``runs/keep_normalizers/<unit>/`` and resumes like a unit; a finished one
+goes to ``results/keep_normalizers/units/<unit>.json``, and ``--report`` writes
+``results/keep_normalizers/report.{json,txt,png}``. It evaluates held out only
+(``in_sample_eval`` off), which halves its rollouts. Cost on 2 cores for a U-Net Lift-5 unit:
+two 20k-step fine-tunes side by side (about 40 min) and two 100 × 5 evaluations (about 30 min).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from studies import copy_missing
+from table1 import DENOISERS, HARD_BELOW, per_state, unit_config, unit_name, wall_clock
+from table1 import OUT as TABLE1
+from table1 import RUNS as TABLE1_RUNS
+
+from sime.config import ImproveConfig
+from sime.loop import run_improve
+from sime.metrics import bootstrap_means, interval
+
+HERE = Path(__file__).parent
+OUT = HERE / "results" / "keep_normalizers"
+RUNS = Path("runs") / "keep_normalizers"
+# (label, arm, whose results): π0 and the Table I unit's refitted arms, then the kept-map reruns
+COLUMNS = (
+    ("pi0", "pi0", "table1"),
+    ("baseline_refit", "baseline", "table1"),
+    ("sime_refit", "sime", "table1"),
+    ("baseline_kept", "baseline", "rerun"),
+    ("sime_kept", "sime", "rerun"),
+)
+LABELS = [label for label, _, _ in COLUMNS]
+
+
+def rerun_config(task: str, seed: int, denoiser: str, demos: int | None) -> ImproveConfig:
+    """The Table I unit's config with π0's map kept and the in-sample evaluation left out."""
+    config = unit_config(task, seed, denoiser, demos)
+    if not config.finetune:
+        raise SystemExit(f"{unit_name(task, seed, denoiser, demos)} trains round 1 from scratch: it has no refit to test")
+    return dataclasses.replace(config, keep_normalizers=True, in_sample_eval=False)
+
+
+def shared_paths(seed: int) -> list[str]:
+    """What the rerun takes from the unit: the demos, π0 with its held-out evaluation, both collections."""
+    round0 = f"seed{seed}/round0"
+    return ["demos.hdf5", f"{round0}/init/policy.pt", f"{round0}/init/eval.hdf5"] + [
+        f"{round0}/{arm}/collect.hdf5" for arm in ("baseline", "sime")
+    ]
+
+
+def run_rerun(task: str, seed: int, denoiser: str, demos: int | None, parallel_arms: bool) -> Path:
+    """Run (or resume) the kept-map rerun of one unit; write its results when it finishes."""
+    name = unit_name(task, seed, denoiser, demos)
+    config, run = rerun_config(task, seed, denoiser, demos), RUNS / name
+    command = f"benchmarks/table1.py {task} --seed {seed} --denoiser {denoiser}" + (f" --demos {demos}" if demos else "")
+    copy_missing(TABLE1_RUNS / name, run, shared_paths(seed), f"run {command} until both arms have collected")
+    with wall_clock(run) as sessions:
+        results = run_improve(config, run, parallel_arms=parallel_arms)
+    out = OUT / "units" / f"{name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
+    return out
+
+
+def paired(name: str, rerun: dict[str, Any], table1: dict[str, Any]) -> dict[str, Any]:
+    """The rerun beside its Table I unit on the same held-out states: each policy's success,
+    overall and on π0's hard (< θ) and easy states, and the paired differences the test reads."""
+    sources = {"table1": table1["results"], "rerun": rerun["results"]}
+    if not np.array_equal(per_state(sources["rerun"], "pi0"), per_state(sources["table1"], "pi0")):
+        raise SystemExit(f"{name}: the rerun's pi0 evaluation differs from the unit's, so the pairing is off")
+    grid = np.stack([per_state(sources[source], arm) for _, arm, source in COLUMNS])  # (policies, states)
+    hard = grid[0] < HARD_BELOW
+    record: dict[str, Any] = {"unit": name, "states": int(grid.shape[1]), "hard_states": int(hard.sum())}
+    for part, mask in (("all", np.ones_like(hard)), ("hard", hard), ("easy", ~hard)):
+        record[part] = part_record(grid, mask)
+    return record
+
+
+def part_record(grid: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
+    """:func:`paired`'s numbers on the states of ``mask``; the intervals resample those states."""
+    boot = bootstrap_means(list(grid[:, None, :]), mask=mask[None])
+    boot = dict(zip(LABELS, boot[~np.isnan(boot).any(axis=1)].T))  # resamples that drew none of the part's states
+    lead = {m: boot[f"sime_{m}"] - boot[f"baseline_{m}"] for m in ("refit", "kept")}
+    return {
+        **{label: float(rate[mask].mean()) for label, rate in zip(LABELS, grid)},
+        **{f"{label}_minus_pi0_ci": list(interval(boot[label] - boot["pi0"])) for label in LABELS[1:]},
+        **{
+            f"{arm}_kept_minus_refit_ci": list(interval(boot[f"{arm}_kept"] - boot[f"{arm}_refit"]))
+            for arm in ("baseline", "sime")
+        },
+        **{f"sime_minus_baseline_{m}_ci": list(interval(lead[m])) for m in lead},
+        "lead_change_ci": list(interval(lead["kept"] - lead["refit"])),
+    }
+
+
+def report() -> str:
+    """Pair every finished rerun with its Table I unit; write report.{json,txt,png}."""
+    records = []
+    for path in sorted((OUT / "units").glob("*.json")):
+        table1 = TABLE1 / "units" / path.name
+        if not table1.exists():
+            raise SystemExit(f"{table1} is missing: the rerun of {path.stem} has no unit to pair with")
+        records.append(paired(path.stem, json.loads(path.read_text()), json.loads(table1.read_text())))
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "report.json").write_text(json.dumps(records, indent=2))
+    text = "\n\n".join(record_text(r) for r in records) or "no finished rerun yet"
+    (OUT / "report.txt").write_text(text + "\n")
+    if records:
+        plot(records)
+    return text
+
+
+def record_text(r: dict[str, Any]) -> str:
+    lines = [f"{r['unit']}: {r['states']} held-out states x 5, {r['hard_states']} hard for pi0 (< {HARD_BELOW})"]
+    for part in ("all", "hard", "easy"):
+        p = r[part]
+        rates = ", ".join(f"{label} {p[label]:.3f}" for label, _, _ in COLUMNS)
+        lines.append(f"  {part}: {rates}")
+        lines.append(
+            "    kept - refit: baseline {}, SIME {}; SIME - baseline refit {}, kept {}; change {}".format(
+                *(_ci(p[k]) for k in ("baseline_kept_minus_refit_ci", "sime_kept_minus_refit_ci")),
+                *(_ci(p[k]) for k in ("sime_minus_baseline_refit_ci", "sime_minus_baseline_kept_ci", "lead_change_ci")),
+            )
+        )
+    return "\n".join(lines)
+
+
+def _ci(ci: list[float]) -> str:
+    return f"[{ci[0]:+.3f}, {ci[1]:+.3f}]"
+
+
+def plot(records: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    parts = ("all", "hard", "easy")
+    fig, axes = plt.subplots(1, len(records), figsize=(6 * len(records), 3.6), squeeze=False)
+    for ax, r in zip(axes[0], records):
+        width = 0.8 / len(COLUMNS)
+        for i, (label, _, _) in enumerate(COLUMNS):
+            ax.bar(np.arange(len(parts)) + (i - 2) * width, [r[p][label] for p in parts], width, label=label)
+        ax.set_xticks(range(len(parts)), [f"{p} states" for p in parts])
+        ax.set_ylim(0, 1.02)
+        ax.set_ylabel("held-out success")
+        ax.set_title(r["unit"], fontsize=9)
+    axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.suptitle("Fine-tunes with the normalizers refitted (Table I) or kept (pi0's map)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(OUT / "report.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("task", nargs="?", help="the Table I unit's task")
+    parser.add_argument("--seed", type=int, default=0, help="the unit's training seed")
+    parser.add_argument("--denoiser", choices=sorted(DENOISERS), default="mlp")
+    parser.add_argument("--demos", type=int, help="the unit's demonstrations (default: the protocol's)")
+    parser.add_argument("--parallel-arms", action="store_true", help="one process per arm (2 cores)")
+    parser.add_argument("--report", action="store_true", help="only pair the finished reruns")
+    args = parser.parse_args()
+    if args.task:
+        print(f"wrote {run_rerun(args.task, args.seed, args.denoiser, args.demos, args.parallel_arms)}", flush=True)
+    if args.task or args.report:
+        print(report())
+    else:
+        parser.error("give a task, or --report")
