@@ -136,6 +136,9 @@ class ImproveRun:
         iterations = self.config.iterations(round_)
         if trained_steps(path) >= iterations:
             return path
+        # Idle rollout workers hold a simulator and torch each (~0.7 GB): two arms training side by
+        # side with theirs alive ran a 24 GB machine out of memory. Rollouts restart them.
+        self.close()
         config = DiffusionPolicyConfig.for_episodes(data, **self.config.policy)
         dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys)
         training_seed = seed + (self.config.retrain_offset if round_ > 0 else 0)

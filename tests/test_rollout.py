@@ -242,6 +242,10 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         run = ImproveRun(dataclasses.replace(one_arm, keep_normalizers=keep), tmp_path / f"keep{keep}", progress=False)
         maps[keep] = load_policy(run.policy(0, 1, "sime", data, pi0)).obs_normalizer.scale
     assert torch.equal(maps[True], load_policy(pi0).obs_normalizer.scale) and not torch.equal(maps[False], maps[True])
+    # Training frees the idle rollout workers (a simulator and torch each); rollouts restart them.
+    envs = run._workers()
+    run.policy(0, 2, "sime", data, pi0)
+    assert run._envs is None and envs.closed
     assert "SIME" in write_report(ablation) and "-" in comparison_table([ablation]).splitlines()[1]
 
 
