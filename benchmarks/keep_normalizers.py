@@ -34,7 +34,8 @@ from table1 import RUNS as TABLE1_RUNS
 
 from sime.config import ImproveConfig
 from sime.loop import run_improve
-from sime.metrics import bootstrap_means, interval
+from sime.metrics import bootstrap_means, interval, success_summary
+from sime.storage import read_hdf5
 
 HERE = Path(__file__).parent
 OUT = HERE / "results" / "keep_normalizers"
@@ -111,14 +112,31 @@ def part_record(grid: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
     }
 
 
+def table1_results(name: str, rerun: dict[str, Any]) -> dict[str, Any]:
+    """The Table I unit's results, from its results file or, while the unit is still running
+    (its in-sample evaluations, say), from its run folder's held-out evaluations, which is all
+    :func:`paired` reads."""
+    unit = TABLE1 / "units" / f"{name}.json"
+    if unit.exists():
+        return json.loads(unit.read_text())
+    seed = next(iter(rerun["results"]["seeds"]))
+    folder = TABLE1_RUNS / name / f"seed{seed}"
+    stores = {
+        arm: folder / ("round0/init" if arm == "pi0" else f"round1/{arm}") / "eval.hdf5" for arm in ("pi0", "baseline", "sime")
+    }
+    if not all(path.exists() for path in stores.values()):
+        raise SystemExit(f"{unit} is missing and {folder} lacks a held-out evaluation: nothing to pair the rerun with")
+    evals = {arm: {"eval": success_summary(read_hdf5(path))} for arm, path in stores.items()}
+    rounds = [{"init": evals.pop("pi0")}, evals]
+    return {"results": {"seeds": {seed: {"rounds": rounds}}}}
+
+
 def report() -> str:
     """Pair every finished rerun with its Table I unit; write report.{json,txt,png}."""
     records = []
     for path in sorted((OUT / "units").glob("*.json")):
-        table1 = TABLE1 / "units" / path.name
-        if not table1.exists():
-            raise SystemExit(f"{table1} is missing: the rerun of {path.stem} has no unit to pair with")
-        records.append(paired(path.stem, json.loads(path.read_text()), json.loads(table1.read_text())))
+        rerun = json.loads(path.read_text())
+        records.append(paired(path.stem, rerun, table1_results(path.stem, rerun)))
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "report.json").write_text(json.dumps(records, indent=2))
     text = "\n\n".join(record_text(r) for r in records) or "no finished rerun yet"
