@@ -14,8 +14,12 @@ differs. ``--report`` pairs each such rerun with its Table I unit, state by stat
 The rerun lives in ``runs/keep_normalizers/<unit>/`` and resumes like a unit; a finished one
 goes to ``results/keep_normalizers/units/<unit>.json``, and ``--report`` writes
 ``results/keep_normalizers/report.{json,txt,png}``. It evaluates held out only
-(``in_sample_eval`` off), which halves its rollouts. Cost on 2 cores for a U-Net Lift-5 unit:
-two 20k-step fine-tunes side by side (about 40 min) and two 100 × 5 evaluations (about 30 min).
+(``in_sample_eval`` off), which halves its rollouts. Run it from the repository root, where
+``runs/table1/<unit>/`` holds the unit (a link to an unpacked bundle will do); it needs the
+unit's π0 and both round-0 collections, not its fine-tunes. ``--report`` pairs with the unit's
+results file, or, while the unit is unfinished, with its run folder's held-out evaluations.
+Cost on 2 cores for a U-Net Lift-5 unit: two 20k-step fine-tunes side by side (about 40 min
+alone at 8–9 steps/s each) and two 100 × 5 evaluations (about 25 min side by side).
 """
 
 from __future__ import annotations
