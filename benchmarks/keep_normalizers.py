@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 from studies import copy_missing
-from table1 import DENOISERS, HARD_BELOW, per_state, unit_config, unit_name, wall_clock
+from table1 import DENOISERS, HARD_BELOW, per_state, signed, unit_config, unit_name, wall_clock
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
 
@@ -154,19 +154,15 @@ def record_text(r: dict[str, Any]) -> str:
     lines = [f"{r['unit']}: {r['states']} held-out states x 5, {r['hard_states']} hard for pi0 (< {HARD_BELOW})"]
     for part in ("all", "hard", "easy"):
         p = r[part]
-        rates = ", ".join(f"{label} {p[label]:.3f}" for label, _, _ in COLUMNS)
+        rates = ", ".join(f"{label} {p[label]:.3f}" for label in LABELS)
         lines.append(f"  {part}: {rates}")
         lines.append(
             "    kept - refit: baseline {}, SIME {}; SIME - baseline refit {}, kept {}; change {}".format(
-                *(_ci(p[k]) for k in ("baseline_kept_minus_refit_ci", "sime_kept_minus_refit_ci")),
-                *(_ci(p[k]) for k in ("sime_minus_baseline_refit_ci", "sime_minus_baseline_kept_ci", "lead_change_ci")),
+                *(signed(p[k]) for k in ("baseline_kept_minus_refit_ci", "sime_kept_minus_refit_ci")),
+                *(signed(p[k]) for k in ("sime_minus_baseline_refit_ci", "sime_minus_baseline_kept_ci", "lead_change_ci")),
             )
         )
     return "\n".join(lines)
-
-
-def _ci(ci: list[float]) -> str:
-    return f"[{ci[0]:+.3f}, {ci[1]:+.3f}]"
 
 
 def plot(records: list[dict[str, Any]]) -> None:
@@ -178,9 +174,10 @@ def plot(records: list[dict[str, Any]]) -> None:
     parts = ("all", "hard", "easy")
     fig, axes = plt.subplots(1, len(records), figsize=(6 * len(records), 3.6), squeeze=False)
     for ax, r in zip(axes[0], records):
-        width = 0.8 / len(COLUMNS)
-        for i, (label, _, _) in enumerate(COLUMNS):
-            ax.bar(np.arange(len(parts)) + (i - 2) * width, [r[p][label] for p in parts], width, label=label)
+        width = 0.8 / len(LABELS)
+        for i, label in enumerate(LABELS):
+            offset = (i - (len(LABELS) - 1) / 2) * width  # the policies' bars centred on each part
+            ax.bar(np.arange(len(parts)) + offset, [r[p][label] for p in parts], width, label=label)
         ax.set_xticks(range(len(parts)), [f"{p} states" for p in parts])
         ax.set_ylim(0, 1.02)
         ax.set_ylabel("held-out success")
