@@ -81,6 +81,9 @@ class ImproveConfig:
         keep_normalizers: with ``finetune``, π_{r+1} keeps π_r's observation and action
             normalizers instead of refitting them on the demos and selected data; refitting
             remaps every input and target the starting weights learned on.
+        demo_share: the share of each training batch of π_{r≥1} drawn from the demos, the rest
+            from the selected episodes; null (the paper): every window alike, so the demos'
+            share shrinks as selected episodes accumulate.
         train: optimization settings of every policy.
         policy: DiffusionPolicyConfig overrides, e.g. {"denoiser": "mlp", "horizon": 20}.
         max_episode_steps: episode limit; null: the task's own.
@@ -119,6 +122,7 @@ class ImproveConfig:
     finetune: bool = False
     finetune_iterations: int | None = None
     keep_normalizers: bool = False
+    demo_share: float | None = None
     train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(iterations=1000, lr=1e-3))
     policy: dict[str, Any] = dataclasses.field(default_factory=dict)
     max_episode_steps: int | None = None
@@ -171,6 +175,8 @@ class ImproveConfig:
             raise ValueError(f"finetune_iterations needs finetune and a positive count, got {self.finetune_iterations!r}")
         if self.keep_normalizers and not self.finetune:
             raise ValueError("keep_normalizers needs finetune: a policy trained from scratch has no normalizers to keep")
+        if self.demo_share is not None and not 0 < self.demo_share < 1:
+            raise ValueError(f"demo_share must lie strictly between 0 and 1 (null: no share), got {self.demo_share!r}")
         self.policy = check_overrides(DiffusionPolicyConfig, self.policy, "policy", exclude=DATA_FIELDS)
 
     @property

@@ -130,8 +130,11 @@ class ImproveRun:
             )
         return read_hdf5(path)
 
-    def policy(self, seed: int, round_: int, arm: str, data: Sequence[Episode], init: Path | None) -> Path:
-        """Train (or resume, or reuse) the policy of (seed, round, arm) on ``data``."""
+    def policy(
+        self, seed: int, round_: int, arm: str, demos: Sequence[Episode], init: Path | None, selected: Sequence[Episode] = ()
+    ) -> Path:
+        """Train (or resume, or reuse) the policy of (seed, round, arm) on ``demos`` ∪ ``selected``,
+        from ``init``'s weights where the config fine-tunes."""
         path = self.out / f"seed{seed}" / f"round{round_}" / arm / "policy.pt"
         iterations = self.config.iterations(round_)
         if trained_steps(path) >= iterations:
@@ -139,8 +142,10 @@ class ImproveRun:
         # Idle rollout workers hold a simulator and torch each (~0.7 GB): two arms training side by
         # side with theirs alive ran a 24 GB machine out of memory. Rollouts restart them.
         self.close()
+        data = [*demos, *selected]
         config = DiffusionPolicyConfig.for_episodes(data, **self.config.policy)
         dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys)
+        share = self.config.demo_share if selected else None
         training_seed = seed + (self.config.retrain_offset if round_ > 0 else 0)
         torch.manual_seed(training_seed)
         policy = DiffusionPolicy(config)
@@ -156,6 +161,7 @@ class ImproveRun:
             metadata={"task": self.config.task, **camera_metadata(data, config)},
             desc=_label(path.relative_to(self.out).parent, "train"),
             fit_normalizers=not (tuned and self.config.keep_normalizers),
+            draw=None if share is None else dataset.draw_with_share(range(len(demos)), share),
         )
         return path
 
@@ -248,7 +254,7 @@ class ImproveRun:
             )
             kept = cfg.selector(collected, demos)(collected)
             selected += kept
-            current = self.policy(seed, r + 1, arm, demos + selected, current)
+            current = self.policy(seed, r + 1, arm, demos, current, selected)
             yield {
                 "collected": success_summary(collected),
                 "selected": len(kept),

@@ -31,6 +31,7 @@ BAD = [
     ('{"finetune_iterations": 500}', "finetune_iterations needs finetune and a positive count, got 500"),
     ('{"finetune": true, "finetune_iterations": 0}', "finetune_iterations needs finetune and a positive count, got 0"),
     ('{"keep_normalizers": true}', "keep_normalizers needs finetune"),
+    ('{"demo_share": 1.0}', "demo_share must lie strictly between 0 and 1 .null: no share., got 1.0"),
 ]
 
 

@@ -242,6 +242,11 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         run = ImproveRun(dataclasses.replace(one_arm, keep_normalizers=keep), tmp_path / f"keep{keep}", progress=False)
         maps[keep] = load_policy(run.policy(0, 1, "sime", data, pi0)).obs_normalizer.scale
     assert torch.equal(maps[True], load_policy(pi0).obs_normalizer.scale) and not torch.equal(maps[False], maps[True])
+    # demo_share draws the demos at that share of each batch instead of per window, so the same data teaches otherwise.
+    shared = ImproveRun(dataclasses.replace(one_arm, demo_share=0.5), tmp_path / "share", progress=False)
+    alike = tmp_path / "keepFalse/seed0/round1/sime/policy.pt"
+    tuned = shared.policy(0, 1, "sime", read_hdf5(ablation / "demos.hdf5"), pi0, later)
+    assert not torch.equal(flat_weights(tuned), flat_weights(alike))
     # Training frees the idle rollout workers (a simulator and torch each); rollouts restart them.
     envs = run._workers()
     run.policy(0, 2, "sime", data, pi0)
@@ -253,8 +258,7 @@ def test_retrain_offset_changes_only_the_retrained_policies_training_seed(tmp_pa
     def weights(offset, seed, round_):
         cfg = ImproveConfig(**TINY_LOOP, train=TINY_TRAIN, policy=TINY_MLP, retrain_offset=offset, seeds=(seed,))
         run = ImproveRun(cfg, tmp_path / f"offset{offset}_seed{seed}", progress=False)
-        path = run.policy(seed, round_, "sime", run.demos(), None)
-        return torch.cat([p.flatten() for p in load_policy(path).state_dict().values()])
+        return flat_weights(run.policy(seed, round_, "sime", run.demos(), None))
 
     # Trained from scratch, π1 of seed 0 at offset 1 is π1 of training seed 1; π0 keeps seed 0.
     retrained = weights(1, 0, 1)
@@ -262,6 +266,11 @@ def test_retrain_offset_changes_only_the_retrained_policies_training_seed(tmp_pa
     assert torch.equal(weights(1, 0, 0), weights(0, 0, 0))
     with pytest.raises(ValueError, match="retrain_offset must be a non-negative int, got -1"):
         ImproveConfig(retrain_offset=-1)
+
+
+def flat_weights(path: Path) -> torch.Tensor:
+    """Every weight of a saved policy in one vector, to compare two trainings."""
+    return torch.cat([p.flatten() for p in load_policy(path).state_dict().values()])
 
 
 def test_round_0_baseline_collection_reuses_pi0_in_sample_attempts(tmp_path):

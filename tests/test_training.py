@@ -3,6 +3,9 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from strategies import episodes
 
 from sime import DiffusionPolicy, Episode
 from sime.diffusion import TrainConfig, WindowDataset, load_policy, train
@@ -28,6 +31,44 @@ def test_windows_pad_edges_and_mask_the_padding():
     assert data.weights.tolist() == [1, 2, 4, 5]
     with pytest.raises(ValueError, match="weight 0"):
         WindowDataset([ep.replace(weights=np.zeros(5))], 2, 4)
+
+
+@settings(max_examples=40, deadline=None)
+@given(eps=st.lists(episodes(), min_size=2, max_size=6), split=st.integers(1, 5), share=st.floats(0.01, 0.99))
+def test_a_share_draw_gives_the_group_its_share_and_is_uniform_within_each_part(eps, split, share):
+    data = WindowDataset(eps, n_obs_steps=1, horizon=2)
+    group = range(min(split, len(eps) - 1))
+    kept = [int((ep.step_weights() > 0).sum()) for ep in eps]
+    assert data.episode_index.tolist() == [i for i, n in enumerate(kept) for _ in range(n)]
+    inside = torch.isin(data.episode_index, torch.tensor(list(group)))
+    if inside.all() or not inside.any():
+        with pytest.raises(ValueError, match="must hold some of the dataset's windows"):
+            data.draw_with_share(group, share)
+        return
+    draw = data.draw_with_share(group, share)
+    assert torch.isclose(draw.sum(), torch.tensor(1.0, dtype=draw.dtype))
+    assert torch.isclose(draw[inside].sum(), torch.tensor(share, dtype=draw.dtype))
+    assert draw[inside].unique().numel() == 1 and draw[~inside].unique().numel() == 1
+
+
+def test_training_batches_follow_the_draw_and_a_bad_draw_is_refused():
+    data = WindowDataset(two_mode_episodes(6, seed=1), n_obs_steps=2, horizon=8)
+    cfg = TrainConfig(iterations=40, batch_size=32, seed=0)
+    drawn = []
+    original = data.batch
+
+    def records_its_windows(indices):
+        drawn.append(indices)
+        return original(indices)
+
+    data.batch = records_its_windows
+    train(DiffusionPolicy(**SMALL), data, cfg, progress=False, draw=data.draw_with_share([0], 0.5))
+    from_first = (data.episode_index[torch.cat(drawn)] == 0).float().mean().item()
+    assert (data.episode_index == 0).float().mean() < 0.25 and abs(from_first - 0.5) < 0.05  # 1,280 draws
+    with pytest.raises(ValueError, match=rf"shape \({len(data)},\), got \(3,\)"):
+        train(DiffusionPolicy(**SMALL), data, cfg, progress=False, draw=torch.ones(3))
+    with pytest.raises(ValueError, match="not all zero"):
+        train(DiffusionPolicy(**SMALL), data, cfg, progress=False, draw=torch.zeros(len(data)))
 
 
 @pytest.mark.parametrize("older_checkpoint", [False, True])

@@ -23,7 +23,8 @@ class WindowDataset:
     (``frame_index`` (N, To)), so a window costs no copy of its images until it is batched.
 
     Attributes: ``obs`` (N, To, obs_dim), ``actions`` (N, H, action_dim), ``action_mask``
-    (N, H), ``weights`` (N,), ``images`` {key: (steps, H, W, 3)}.
+    (N, H), ``weights`` (N,), ``episode_index`` (N,): the position in ``episodes`` of each
+    window's episode, ``images`` {key: (steps, H, W, 3)}.
     """
 
     def __init__(
@@ -54,11 +55,23 @@ class WindowDataset:
         self.actions = torch.from_numpy(np.concatenate(actions)[keep])
         self.action_mask = torch.from_numpy(np.concatenate(masks)[keep])
         self.weights = torch.from_numpy(np.concatenate(weights)[keep])
+        self.episode_index = torch.from_numpy(np.repeat(np.arange(len(episodes)), [len(w) for w in weights])[keep])
         self.all_observations = torch.from_numpy(np.concatenate([ep.obs_array(obs_keys) for ep in episodes]))
         self.all_actions = torch.from_numpy(np.concatenate([ep.actions for ep in episodes]))
 
     def __len__(self) -> int:
         return len(self.obs)
+
+    def draw_with_share(self, group: Sequence[int], share: float) -> torch.Tensor:
+        """Per-window draw probabilities (N,) under which the windows of the episodes at
+        positions ``group`` make up ``share`` of each batch in expectation, the windows within
+        each part drawn uniformly; for :func:`~sime.diffusion.train.train`'s ``draw``."""
+        if not 0 < share < 1:
+            raise ValueError(f"share must lie strictly between 0 and 1, got {share!r}")
+        inside = torch.isin(self.episode_index, torch.as_tensor(list(group), dtype=self.episode_index.dtype))
+        if inside.all() or not inside.any():
+            raise ValueError(f"group {list(group)!r} must hold some of the dataset's windows and not all of them")
+        return torch.where(inside, share / inside.sum(), (1 - share) / (~inside).sum()).double()
 
     def batch(self, indices: torch.Tensor) -> tuple[PolicyObs, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(obs, actions, weights, action_mask) of the windows at ``indices``; obs is the

@@ -118,6 +118,7 @@ def train(
     metadata: dict[str, Any] | None = None,
     desc: str = "train",
     fit_normalizers: bool = True,
+    draw: torch.Tensor | None = None,
 ) -> DiffusionPolicy:
     """Train ``policy`` in place and return its EMA copy (the one to evaluate).
 
@@ -128,8 +129,11 @@ def train(
     count in ``snapshots`` a copy is also kept beside it (:func:`snapshot_path`), for a
     success-against-training-length curve. ``metadata`` (JSON values, e.g. the task) is saved
     in the checkpoint, for :func:`checkpoint_metadata`. ``desc`` labels the progress bar.
+    ``draw`` (N,) weights each window's chance of being batched (e.g.
+    :meth:`WindowDataset.draw_with_share`); None draws windows uniformly.
     """
     config = config or TrainConfig()
+    _check_draw(draw, len(dataset))
     device = training_device(config.device)
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
@@ -149,7 +153,11 @@ def train(
     policy.train()
     bar = tqdm(total=config.iterations, initial=step, desc=desc, disable=not progress)
     while step < config.iterations:
-        indices = torch.randint(0, len(dataset), (config.batch_size,), generator=generator)
+        indices = (
+            torch.randint(0, len(dataset), (config.batch_size,), generator=generator)
+            if draw is None
+            else torch.multinomial(draw, config.batch_size, replacement=True, generator=generator)
+        )
         obs, actions, weights, mask = _to(dataset.batch(indices), device)
         with torch.autocast(device.type, torch.bfloat16, enabled=config.precision == "bf16"):
             loss = policy.compute_loss(obs, actions, weights, mask, generator=generator)
@@ -166,6 +174,15 @@ def train(
             save_checkpoint(snapshot_path(checkpoint, step), policy, ema, optimizer, scheduler, generator, step, config, metadata)
     bar.close()
     return ema.cpu().eval()
+
+
+def _check_draw(draw: torch.Tensor | None, windows: int) -> None:
+    if draw is None:
+        return
+    if draw.shape != (windows,):
+        raise ValueError(f"draw must hold one weight per window, shape ({windows},), got {tuple(draw.shape)}")
+    if not torch.isfinite(draw).all() or (draw < 0).any() or draw.sum() <= 0:
+        raise ValueError("draw must be finite, non-negative and not all zero")
 
 
 def training_device(name: str) -> torch.device:
