@@ -189,7 +189,7 @@ class ImproveRun:
             num_envs=self.config.num_envs,
             metadata=dict(meta, policy=str(policy_path.relative_to(self.out))),
             progress=self.progress,
-            envs=self._workers(),
+            envs=self._workers,  # started only where states are left to play
             desc=_label(name.parent, name.stem),
             stop_state=stop_state,
         )

@@ -152,7 +152,7 @@ def collect(
     asynchronous: bool = True,
     metadata: dict[str, Any] | None = None,
     progress: bool = True,
-    envs: gym.vector.VectorEnv | None = None,
+    envs: gym.vector.VectorEnv | Callable[[], gym.vector.VectorEnv] | None = None,
     timing: dict[str, float] | None = None,
     desc: str = "rollouts",
     stop_state: Callable[[int, int], bool] | None = None,
@@ -166,7 +166,9 @@ def collect(
     settings and seed. States whose attempts are all in ``store`` are skipped, so calling
     again with the same store resumes a killed run. Returns the episodes of all states.
     ``envs`` reuses workers from :func:`make_vector_env` (with at least ``attempts``
-    attempts) across calls, which saves their start-up (seconds per robosuite worker).
+    attempts) across calls, which saves their start-up (seconds per robosuite worker); a
+    function returning them is called only where states are left to play, so resuming a
+    finished collection starts no worker.
     ``timing``, if given, receives the seconds spent in the policy and in the envs; ``desc``
     labels the progress bar. ``stop_state(successes, attempts_played)`` returning True ends a
     state's attempts early (selection-aware early stopping,
@@ -187,6 +189,8 @@ def collect(
         if owned:  # sized by the states, not the jobs left, so that a resumed run batches the same way
             context = worker_start_method(bool(policy.config.image_keys))
             envs = make_vector_env(env_fn, min(num_envs, num_states), attempts, asynchronous, backend, address, context)
+        elif callable(envs):
+            envs = envs()
         generator = RowGenerators(envs.num_envs)
         threads = torch.get_num_threads()
         if not isinstance(envs, gym.vector.SyncVectorEnv):

@@ -183,7 +183,13 @@ def test_improve_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert {e.metadata["arm"] for e in collected} == {"sime"} and collected[0].metadata["exploration"]["kind"] == "modal"
     assert task_from_env_args(read_env_args(tmp_path / "seed0/round0/sime/collect.hdf5")) == "reach-v3"
     stamp = (tmp_path / "seed0/round1/sime/policy.pt").stat().st_mtime
+
+    def no_workers(*args, **kwargs):
+        raise AssertionError("resuming a finished run started simulator workers (~0.7 GB each)")
+
+    monkeypatch.setattr("sime.loop.make_vector_env", no_workers)
     assert run_improve(cfg, tmp_path, progress=False)["summary"] == results["summary"]
+    monkeypatch.undo()
     assert (tmp_path / "seed0/round1/sime/policy.pt").stat().st_mtime == stamp
     with pytest.raises(ValueError, match="another config"):
         run_improve(ImproveConfig(task="reach-v3", demos=3), tmp_path, progress=False)
