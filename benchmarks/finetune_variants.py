@@ -1,25 +1,33 @@
-"""The refit confound tested: a Table I unit's two arms fine-tuned again with π0's normalizers kept.
+"""Fine-tune variants tested: a Table I unit's two arms fine-tuned again with one setting changed.
 
-A fine-tuned π1 loads π0's weights and then, by default, refits the min-max normalizers on the
-demos and the kept episodes, so its first steps see inputs and targets mapped otherwise than
-π0 learned them (``benchmarks/normalizer_shift.py`` measures how far). This reruns the round-1
-fine-tunes of both arms of one Table I unit with ``keep_normalizers=True`` from the unit's own
-π0 and round-0 collections (copied from its run folder, so the kept episodes are the same
-ones) and evaluates them on the unit's held-out states; only the map the weights start on
-differs. ``--report`` pairs each such rerun with its Table I unit, state by state.
+A fine-tuned π1 loads π0's weights and trains on the demos and the kept episodes. Which part
+of that recipe costs π0's easy states is tested one setting at a time (``VARIANTS``):
 
-    OMP_NUM_THREADS=1 python benchmarks/keep_normalizers.py Lift --seed 1 --denoiser unet --demos 5 --parallel-arms
-    python benchmarks/keep_normalizers.py --report
+- ``keep_normalizers``: π0's min-max normalizers kept instead of refitted on the new data,
+  whose first steps otherwise see inputs and targets mapped otherwise than π0 learned them
+  (``benchmarks/normalizer_shift.py`` measures how far).
+- ``demo_share``: half of each batch drawn from the demos (``demo_share`` 0.5) instead of
+  every window alike, under which the kept episodes, longer and more numerous than the
+  demos, fill most batches (93 % of the windows of Lift-5 seed 1's SIME arm).
 
-The rerun lives in ``runs/keep_normalizers/<unit>/`` and resumes like a unit; a finished one
-goes to ``results/keep_normalizers/units/<unit>.json``, and ``--report`` writes
-``results/keep_normalizers/report.{json,txt,png}``. It evaluates held out only
-(``in_sample_eval`` off), which halves its rollouts. Run it from the repository root, where
-``runs/table1/<unit>/`` holds the unit (a link to an unpacked bundle will do); it needs the
-unit's π0 and both round-0 collections, not its fine-tunes. ``--report`` pairs with the unit's
-results file, or, while the unit is unfinished, with its run folder's held-out evaluations.
-Cost on 2 cores for a U-Net Lift-5 unit: two 20k-step fine-tunes side by side (about 40 min
-alone at 8–9 steps/s each) and two 100 × 5 evaluations (about 25 min side by side).
+Each reruns the round-1 fine-tunes of both arms from the unit's own π0 and round-0
+collections (copied from its run folder, so the kept episodes are the same ones) and
+evaluates them on the unit's held-out states; only the variant's setting differs.
+``--report`` pairs each rerun with its Table I unit, state by state.
+
+    OMP_NUM_THREADS=1 python benchmarks/finetune_variants.py demo_share Lift --seed 1 --denoiser unet --demos 5 --parallel-arms
+    python benchmarks/finetune_variants.py --report
+
+A rerun lives in ``runs/finetune_variants/<variant>/<unit>/`` and resumes like a unit; a
+finished one goes to ``results/finetune_variants/<variant>/units/<unit>.json``, and
+``--report`` writes ``results/finetune_variants/<variant>/report.{json,txt,png}``. It
+evaluates held out only (``in_sample_eval`` off), which halves its rollouts. Run it from the
+repository root, where ``runs/table1/<unit>/`` holds the unit (a link to an unpacked bundle
+will do); it needs the unit's π0 and both round-0 collections, not its fine-tunes.
+``--report`` pairs with the unit's results file, or, while the unit is unfinished, with its
+run folder's held-out evaluations. Cost on 2 cores for a U-Net Lift-5 unit: two 20k-step
+fine-tunes side by side (about 40 min alone at 8–9 steps/s each) and two 100 × 5
+evaluations (about 25 min side by side).
 """
 
 from __future__ import annotations
@@ -42,25 +50,30 @@ from sime.metrics import bootstrap_means, interval, success_summary
 from sime.storage import read_hdf5
 
 HERE = Path(__file__).parent
-OUT = HERE / "results" / "keep_normalizers"
-RUNS = Path("runs") / "keep_normalizers"
-# (label, arm, whose results): π0 and the Table I unit's refitted arms, then the kept-map reruns
+OUT = HERE / "results" / "finetune_variants"
+RUNS = Path("runs") / "finetune_variants"
+# name: (the ImproveConfig settings it changes, its plot title)
+VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
+    "keep_normalizers": ({"keep_normalizers": True}, "normalizers refitted (Table I) or kept (pi0's map)"),
+    "demo_share": ({"demo_share": 0.5}, "windows drawn alike (Table I) or half of each batch from the demos"),
+}
+# (label, arm, whose results): π0 and the Table I unit's arms, then the variant's reruns
 COLUMNS = (
     ("pi0", "pi0", "table1"),
-    ("baseline_refit", "baseline", "table1"),
-    ("sime_refit", "sime", "table1"),
-    ("baseline_kept", "baseline", "rerun"),
-    ("sime_kept", "sime", "rerun"),
+    ("baseline_table1", "baseline", "table1"),
+    ("sime_table1", "sime", "table1"),
+    ("baseline_variant", "baseline", "rerun"),
+    ("sime_variant", "sime", "rerun"),
 )
 LABELS = [label for label, _, _ in COLUMNS]
 
 
-def rerun_config(task: str, seed: int, denoiser: str, demos: int | None) -> ImproveConfig:
-    """The Table I unit's config with π0's map kept and the in-sample evaluation left out."""
+def rerun_config(variant: str, task: str, seed: int, denoiser: str, demos: int | None) -> ImproveConfig:
+    """The Table I unit's config with the variant's settings and the in-sample evaluation left out."""
     config = unit_config(task, seed, denoiser, demos)
     if not config.finetune:
-        raise SystemExit(f"{unit_name(task, seed, denoiser, demos)} trains round 1 from scratch: it has no refit to test")
-    return dataclasses.replace(config, keep_normalizers=True, in_sample_eval=False)
+        raise SystemExit(f"{unit_name(task, seed, denoiser, demos)} trains round 1 from scratch: it has no fine-tune to vary")
+    return dataclasses.replace(config, **VARIANTS[variant][0], in_sample_eval=False)
 
 
 def shared_paths(seed: int) -> list[str]:
@@ -71,15 +84,15 @@ def shared_paths(seed: int) -> list[str]:
     ]
 
 
-def run_rerun(task: str, seed: int, denoiser: str, demos: int | None, parallel_arms: bool) -> Path:
-    """Run (or resume) the kept-map rerun of one unit; write its results when it finishes."""
+def run_rerun(variant: str, task: str, seed: int, denoiser: str, demos: int | None, parallel_arms: bool) -> Path:
+    """Run (or resume) the variant's rerun of one unit; write its results when it finishes."""
     name = unit_name(task, seed, denoiser, demos)
-    config, run = rerun_config(task, seed, denoiser, demos), RUNS / name
+    config, run = rerun_config(variant, task, seed, denoiser, demos), RUNS / variant / name
     command = f"benchmarks/table1.py {task} --seed {seed} --denoiser {denoiser}" + (f" --demos {demos}" if demos else "")
     copy_missing(TABLE1_RUNS / name, run, shared_paths(seed), f"run {command} until both arms have collected")
     with wall_clock(run) as sessions:
         results = run_improve(config, run, parallel_arms=parallel_arms)
-    out = OUT / "units" / f"{name}.json"
+    out = OUT / variant / "units" / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
     return out
@@ -103,16 +116,16 @@ def part_record(grid: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
     """:func:`paired`'s numbers on the states of ``mask``; the intervals resample those states."""
     boot = bootstrap_means(list(grid[:, None, :]), mask=mask[None])
     boot = dict(zip(LABELS, boot[~np.isnan(boot).any(axis=1)].T))  # resamples that drew none of the part's states
-    lead = {m: boot[f"sime_{m}"] - boot[f"baseline_{m}"] for m in ("refit", "kept")}
+    lead = {m: boot[f"sime_{m}"] - boot[f"baseline_{m}"] for m in ("table1", "variant")}
     return {
         **{label: float(rate[mask].mean()) for label, rate in zip(LABELS, grid)},
         **{f"{label}_minus_pi0_ci": list(interval(boot[label] - boot["pi0"])) for label in LABELS[1:]},
         **{
-            f"{arm}_kept_minus_refit_ci": list(interval(boot[f"{arm}_kept"] - boot[f"{arm}_refit"]))
+            f"{arm}_variant_minus_table1_ci": list(interval(boot[f"{arm}_variant"] - boot[f"{arm}_table1"]))
             for arm in ("baseline", "sime")
         },
         **{f"sime_minus_baseline_{m}_ci": list(interval(lead[m])) for m in lead},
-        "lead_change_ci": list(interval(lead["kept"] - lead["refit"])),
+        "lead_change_ci": list(interval(lead["variant"] - lead["table1"])),
     }
 
 
@@ -135,19 +148,20 @@ def table1_results(name: str, rerun: dict[str, Any]) -> dict[str, Any]:
     return {"results": {"seeds": {seed: {"rounds": rounds}}}}
 
 
-def report() -> str:
-    """Pair every finished rerun with its Table I unit; write report.{json,txt,png}."""
-    records = []
-    for path in sorted((OUT / "units").glob("*.json")):
+def report(variant: str) -> str:
+    """Pair every finished rerun of ``variant`` with its Table I unit; write its report.{json,txt,png}."""
+    out, records = OUT / variant, []
+    for path in sorted((out / "units").glob("*.json")):
         rerun = json.loads(path.read_text())
         records.append(paired(path.stem, rerun, table1_results(path.stem, rerun)))
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "report.json").write_text(json.dumps(records, indent=2))
-    text = "\n\n".join(record_text(r) for r in records) or "no finished rerun yet"
-    (OUT / "report.txt").write_text(text + "\n")
-    if records:
-        plot(records)
-    return text
+    if not records:
+        return f"{variant}: no finished rerun yet"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(records, indent=2))
+    text = "\n\n".join(record_text(r) for r in records)
+    (out / "report.txt").write_text(f"{variant}\n\n{text}\n")
+    plot(records, variant)
+    return f"{variant}:\n{text}"
 
 
 def record_text(r: dict[str, Any]) -> str:
@@ -157,15 +171,15 @@ def record_text(r: dict[str, Any]) -> str:
         rates = ", ".join(f"{label} {p[label]:.3f}" for label in LABELS)
         lines.append(f"  {part}: {rates}")
         lines.append(
-            "    kept - refit: baseline {}, SIME {}; SIME - baseline refit {}, kept {}; change {}".format(
-                *(signed(p[k]) for k in ("baseline_kept_minus_refit_ci", "sime_kept_minus_refit_ci")),
-                *(signed(p[k]) for k in ("sime_minus_baseline_refit_ci", "sime_minus_baseline_kept_ci", "lead_change_ci")),
+            "    variant - table1: baseline {}, SIME {}; SIME - baseline table1 {}, variant {}; change {}".format(
+                *(signed(p[k]) for k in ("baseline_variant_minus_table1_ci", "sime_variant_minus_table1_ci")),
+                *(signed(p[k]) for k in ("sime_minus_baseline_table1_ci", "sime_minus_baseline_variant_ci", "lead_change_ci")),
             )
         )
     return "\n".join(lines)
 
 
-def plot(records: list[dict[str, Any]]) -> None:
+def plot(records: list[dict[str, Any]], variant: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -183,24 +197,27 @@ def plot(records: list[dict[str, Any]]) -> None:
         ax.set_ylabel("held-out success")
         ax.set_title(r["unit"], fontsize=9)
     axes[0][-1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    fig.suptitle("Fine-tunes with the normalizers refitted (Table I) or kept (pi0's map)", fontsize=10)
+    fig.suptitle(f"Fine-tunes with {VARIANTS[variant][1]}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(OUT / "report.png", dpi=110)
+    fig.savefig(OUT / variant / "report.png", dpi=110)
     plt.close(fig)
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("variant", nargs="?", choices=sorted(VARIANTS), help="the setting the rerun changes")
     parser.add_argument("task", nargs="?", help="the Table I unit's task")
     parser.add_argument("--seed", type=int, default=0, help="the unit's training seed")
     parser.add_argument("--denoiser", choices=sorted(DENOISERS), default="mlp")
     parser.add_argument("--demos", type=int, help="the unit's demonstrations (default: the protocol's)")
     parser.add_argument("--parallel-arms", action="store_true", help="one process per arm (2 cores)")
-    parser.add_argument("--report", action="store_true", help="only pair the finished reruns")
+    parser.add_argument(
+        "--report", action="store_true", help="only pair the finished reruns (of every variant without one named)"
+    )
     args = parser.parse_args()
     if args.task:
-        print(f"wrote {run_rerun(args.task, args.seed, args.denoiser, args.demos, args.parallel_arms)}", flush=True)
+        print(f"wrote {run_rerun(args.variant, args.task, args.seed, args.denoiser, args.demos, args.parallel_arms)}", flush=True)
     if args.task or args.report:
-        print(report())
+        print("\n\n".join(report(v) for v in ([args.variant] if args.variant else sorted(VARIANTS))))
     else:
-        parser.error("give a task, or --report")
+        parser.error("give a variant and a task, or --report")
