@@ -145,7 +145,9 @@ class ImproveRun:
         data = [*demos, *selected]
         config = DiffusionPolicyConfig.for_episodes(data, **self.config.policy)
         dataset = WindowDataset(data, config.n_obs_steps, config.horizon, config.obs_keys, config.image_keys)
-        share = self.config.demo_share if selected else None
+        draw = None  # π0 and the demos-only control have no selected episodes to share the batch with
+        if selected and self.config.demo_share is not None:
+            draw = dataset.draw_with_share(range(len(demos)), self.config.demo_share)
         training_seed = seed + (self.config.retrain_offset if round_ > 0 else 0)
         torch.manual_seed(training_seed)
         policy = DiffusionPolicy(config)
@@ -161,7 +163,7 @@ class ImproveRun:
             metadata={"task": self.config.task, **camera_metadata(data, config)},
             desc=_label(path.relative_to(self.out).parent, "train"),
             fit_normalizers=not (tuned and self.config.keep_normalizers),
-            draw=None if share is None else dataset.draw_with_share(range(len(demos)), share),
+            draw=draw,
         )
         return path
 
