@@ -9,6 +9,9 @@ of that recipe costs π0's easy states is tested one setting at a time (``VARIAN
 - ``demo_share``: half of each batch drawn from the demos (``demo_share`` 0.5) instead of
   every window alike, under which the kept episodes, longer and more numerous than the
   demos, fill most batches (93 % of the windows of Lift-5 seed 1's SIME arm).
+- ``finetune_5k``: a quarter of the fine-tune's steps (5k instead of 20k, the same cosine
+  schedule compressed), to tell whether the easy-state cost grows with how far π1 drifts
+  from π0.
 
 Each reruns the round-1 fine-tunes of both arms from the unit's own π0 and round-0
 collections (copied from its run folder, so the kept episodes are the same ones) and
@@ -56,6 +59,7 @@ RUNS = Path("runs") / "finetune_variants"
 VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
     "keep_normalizers": ({"keep_normalizers": True}, "normalizers refitted (Table I) or kept (pi0's map)"),
     "demo_share": ({"demo_share": 0.5}, "windows drawn alike (Table I) or half of each batch from the demos"),
+    "finetune_5k": ({"finetune_iterations": 5000}, "20k fine-tune steps (Table I) or 5k"),
 }
 # (label, arm, whose results): π0 and the Table I unit's arms, then the variant's reruns
 COLUMNS = (
