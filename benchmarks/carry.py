@@ -13,6 +13,7 @@ unfinished one is carried whole. Stray ``*.tmp`` files of a killed write are lef
 
     python benchmarks/carry.py pack runs/table1/Can-10demos-unet_seed1      # -> benchmarks/inflight/
     python benchmarks/carry.py unpack benchmarks/inflight/Can-10demos-unet_seed1.tar.xz runs/table1
+    python benchmarks/carry.py pack runs/finetune_variants/retrain/Lift-5demos-unet_seed1 --out-dir benchmarks/inflight/retrain
 
 Delete a bundle (``git rm``) once its unit has finished and its results are committed.
 """
@@ -95,12 +96,13 @@ def main() -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("pack", help="bundle a run folder into benchmarks/inflight/")
     p.add_argument("run", type=Path)
+    p.add_argument("--out-dir", type=Path, default=INFLIGHT, help="where the bundle goes (default: %(default)s)")
     u = sub.add_parser("unpack", help="lay a bundle out under a runs folder")
     u.add_argument("bundle", type=Path)
     u.add_argument("runs", type=Path)
     args = parser.parse_args()
     if args.command == "pack":
-        out = pack(args.run)
+        out = pack(args.run, args.out_dir)
         print(f"{out}: {out.stat().st_size / 2**20:.1f} MiB")
     else:
         print(f"unpacked into {unpack(args.bundle, args.runs)}")

@@ -12,8 +12,12 @@ of that recipe costs π0's easy states is tested one setting at a time (``VARIAN
 - ``finetune_5k``: a quarter of the fine-tune's steps (5k instead of 20k, the same cosine
   schedule compressed), to tell whether the easy-state cost grows with how far π1 drifts
   from π0.
+- ``retrain``: π1 trained from scratch for π0's steps (60k for the U-Net), as the paper and
+  the released code do, instead of fine-tuned from π0; what the fine-tune shortcut costs.
+  On 2 cores its two trainings take about 2 h side by side, so it spans sessions
+  (``benchmarks/carry.py`` packs the run folder with its checkpoints).
 
-Each reruns the round-1 fine-tunes of both arms from the unit's own π0 and round-0
+Each reruns the round-1 policies of both arms from the unit's own π0 and round-0
 collections (copied from its run folder, so the kept episodes are the same ones) and
 evaluates them on the unit's held-out states; only the variant's setting differs.
 ``--report`` pairs each rerun with its Table I unit, state by state.
@@ -60,6 +64,7 @@ VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
     "keep_normalizers": ({"keep_normalizers": True}, "normalizers refitted (Table I) or kept (pi0's map)"),
     "demo_share": ({"demo_share": 0.5}, "windows drawn alike (Table I) or half of each batch from the demos"),
     "finetune_5k": ({"finetune_iterations": 5000}, "20k fine-tune steps (Table I) or 5k"),
+    "retrain": ({"finetune": False, "finetune_iterations": None}, "fine-tuned from pi0 (Table I) or trained from scratch"),
 }
 # (label, arm, whose results): π0 and the Table I unit's arms, then the variant's reruns
 COLUMNS = (
