@@ -75,6 +75,7 @@ COLUMNS = (
     ("sime_variant", "sime", "rerun"),
 )
 LABELS = [label for label, _, _ in COLUMNS]
+LOST_AT = 0.2  # an easy state counts as lost where the policy solves at most 1 attempt in 5
 
 
 def rerun_config(variant: str, task: str, seed: int, denoiser: str, demos: int | None) -> ImproveConfig:
@@ -116,9 +117,27 @@ def paired(name: str, rerun: dict[str, Any], table1: dict[str, Any]) -> dict[str
     grid = np.stack([per_state(sources[source], arm) for _, arm, source in COLUMNS])  # (policies, states)
     hard = grid[0] < HARD_BELOW
     record: dict[str, Any] = {"unit": name, "states": int(grid.shape[1]), "hard_states": int(hard.sum())}
+    record["easy_lost"] = lost_states(grid, ~hard)
     for part, mask in (("all", np.ones_like(hard)), ("hard", hard), ("easy", ~hard)):
         record[part] = part_record(grid, mask)
     return record
+
+
+def lost_states(grid: np.ndarray, easy: np.ndarray) -> dict[str, Any]:
+    """π0's easy states each policy lost (solves at most ``LOST_AT``), and how many of them two
+    policies share (each rerun and its Table I arm, the two Table I arms): whether a loss is a
+    few states turned dead or all a little worse, and whether the data decide which (the
+    same states again) or the training's draw (an overlap near chance, ``a·b / easy states``)."""
+    lost = {label: np.flatnonzero(easy & (rate <= LOST_AT)) for label, rate in zip(LABELS, grid)}
+    pairs = [("baseline_table1", "baseline_variant"), ("sime_table1", "sime_variant"), ("baseline_table1", "sime_table1")]
+    shared = {
+        f"{a} & {b}": {"both": len(np.intersect1d(lost[a], lost[b])), "chance": len(lost[a]) * len(lost[b]) / int(easy.sum())}
+        for a, b in pairs
+    }
+    ever = np.isin(np.arange(easy.size), np.concatenate(list(lost.values())))
+    # near π0's own boundary (its 3- and 4-of-5 states) or anywhere among the states it solves
+    pi0 = {"on_lost": float(grid[0][ever].mean()), "on_the_others": float(grid[0][easy & ~ever].mean())}
+    return {"states": {label: ids.tolist() for label, ids in lost.items()}, "shared": shared, "pi0": pi0}
 
 
 def part_record(grid: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
@@ -179,6 +198,15 @@ def record_text(r: dict[str, Any]) -> str:
         p = r[part]
         rates = ", ".join(f"{label} {p[label]:.3f}" for label in LABELS)
         lines.append(f"  {part}: {rates}")
+        if part == "easy":
+            lost = ", ".join(f"{label} {len(ids)}" for label, ids in r["easy_lost"]["states"].items())
+            shared = ", ".join(f"{pair} {n['both']} (chance {n['chance']:.1f})" for pair, n in r["easy_lost"]["shared"].items())
+            lines.append(f"    easy states lost (success <= {LOST_AT}): {lost}")
+            lines.append(f"    lost by both: {shared}")
+            pi0 = r["easy_lost"]["pi0"]
+            lines.append(
+                f"    pi0 on the easy states some policy lost {pi0['on_lost']:.3f}, on the others {pi0['on_the_others']:.3f}"
+            )
         lines.append(
             "    variant - table1: baseline {}, SIME {}; SIME - baseline table1 {}, variant {}; change {}".format(
                 *(signed(p[k]) for k in ("baseline_variant_minus_table1_ci", "sime_variant_minus_table1_ci")),
