@@ -136,7 +136,7 @@ def lost_states(grid: np.ndarray, easy: np.ndarray) -> dict[str, Any]:
     }
     ever = np.isin(np.arange(easy.size), np.concatenate(list(lost.values())))
     # near π0's own boundary (its 3- and 4-of-5 states) or anywhere among the states it solves
-    pi0 = {"on_lost": float(grid[0][ever].mean()), "on_the_others": float(grid[0][easy & ~ever].mean())}
+    pi0 = {key: float(grid[0][m].mean()) if m.any() else None for key, m in (("on_lost", ever), ("on_the_others", easy & ~ever))}
     return {"states": {label: ids.tolist() for label, ids in lost.items()}, "shared": shared, "pi0": pi0}
 
 
@@ -204,9 +204,8 @@ def record_text(r: dict[str, Any]) -> str:
             lines.append(f"    easy states lost (success <= {LOST_AT}): {lost}")
             lines.append(f"    lost by both: {shared}")
             pi0 = r["easy_lost"]["pi0"]
-            lines.append(
-                f"    pi0 on the easy states some policy lost {pi0['on_lost']:.3f}, on the others {pi0['on_the_others']:.3f}"
-            )
+            on = {key: "-" if rate is None else f"{rate:.3f}" for key, rate in pi0.items()}
+            lines.append(f"    pi0 on the easy states some policy lost {on['on_lost']}, on the others {on['on_the_others']}")
         lines.append(
             "    variant - table1: baseline {}, SIME {}; SIME - baseline table1 {}, variant {}; change {}".format(
                 *(signed(p[k]) for k in ("baseline_variant_minus_table1_ci", "sime_variant_minus_table1_ci")),
