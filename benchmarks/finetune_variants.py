@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 from studies import copy_missing
-from table1 import DENOISERS, HARD_BELOW, per_state, signed, unit_config, unit_name, wall_clock
+from table1 import DENOISERS, HARD_BELOW, per_state, signed, success_per_state, unit_config, unit_name, wall_clock
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
 
@@ -117,18 +117,21 @@ def paired(name: str, rerun: dict[str, Any], table1: dict[str, Any]) -> dict[str
     grid = np.stack([per_state(sources[source], arm) for _, arm, source in COLUMNS])  # (policies, states)
     hard = grid[0] < HARD_BELOW
     record: dict[str, Any] = {"unit": name, "states": int(grid.shape[1]), "hard_states": int(hard.sum())}
-    record["easy_lost"] = lost_states(grid, ~hard)
+    controls = {"control_table1": success_per_state(table1["demos_only"])} if "demos_only" in table1 else {}
+    record["easy_lost"] = lost_states(grid, ~hard, controls)
     for part, mask in (("all", np.ones_like(hard)), ("hard", hard), ("easy", ~hard)):
         record[part] = part_record(grid, mask)
     return record
 
 
-def lost_states(grid: np.ndarray, easy: np.ndarray) -> dict[str, Any]:
-    """π0's easy states each policy lost (solves at most ``LOST_AT``), and how many of them two
-    policies share (each rerun and its Table I arm, the two Table I arms): whether a loss is a
-    few states turned dead or all a little worse, and whether the data decide which (the
-    same states again) or the training's draw (an overlap near chance, ``a·b / easy states``)."""
-    lost = {label: np.flatnonzero(easy & (rate <= LOST_AT)) for label, rate in zip(LABELS, grid)}
+def lost_states(grid: np.ndarray, easy: np.ndarray, controls: dict[str, np.ndarray]) -> dict[str, Any]:
+    """π0's easy states each policy lost (solves at most ``LOST_AT``), the unit's demos-alone
+    control among them where it has one, and how many of them two policies share (each rerun
+    and its Table I arm, the two Table I arms): whether a loss is a few states turned dead or
+    all a little worse, and whether the data decide which (the same states again) or the
+    training's draw (an overlap near chance, ``a·b / easy states``)."""
+    rates = {**dict(zip(LABELS, grid)), **controls}
+    lost = {label: np.flatnonzero(easy & (rate <= LOST_AT)) for label, rate in rates.items()}
     pairs = [("baseline_table1", "baseline_variant"), ("sime_table1", "sime_variant"), ("baseline_table1", "sime_table1")]
     shared = {
         f"{a} & {b}": {"both": len(np.intersect1d(lost[a], lost[b])), "chance": len(lost[a]) * len(lost[b]) / int(easy.sum())}
