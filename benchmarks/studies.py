@@ -55,11 +55,12 @@ def copy_missing(base: Path, run: Path, paths: list[str], hint: str) -> None:
     """Copy what a variant run shares with ``base`` (files or folders), unless it has them already."""
     for name in paths:
         source, target = base / name, run / name
+        if target.exists():
+            continue  # a resumed or unpacked run needs its base no more
         if not source.exists():
             raise FileNotFoundError(f"{source} is missing: {hint}")
-        if not target.exists():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            (shutil.copytree if source.is_dir() else shutil.copy2)(source, target)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        (shutil.copytree if source.is_dir() else shutil.copy2)(source, target)
 
 
 def run_variants(study: str, variants: dict) -> list[Path]:
