@@ -137,7 +137,7 @@ def lost_states(grid: np.ndarray, easy: np.ndarray, controls: dict[str, np.ndarr
         f"{a} & {b}": {"both": len(np.intersect1d(lost[a], lost[b])), "chance": len(lost[a]) * len(lost[b]) / int(easy.sum())}
         for a, b in pairs
     }
-    ever = np.isin(np.arange(easy.size), np.concatenate(list(lost.values())))
+    ever = easy & (np.stack(list(rates.values())) <= LOST_AT).any(axis=0)
     # near π0's own boundary (its 3- and 4-of-5 states) or anywhere among the states it solves
     pi0 = {key: float(grid[0][m].mean()) if m.any() else None for key, m in (("on_lost", ever), ("on_the_others", easy & ~ever))}
     return {"states": {label: ids.tolist() for label, ids in lost.items()}, "shared": shared, "pi0": pi0}
