@@ -14,7 +14,8 @@ of that recipe costs π0's easy states is tested one setting at a time (``VARIAN
   from π0.
 - ``retrain``: π1 trained from scratch for π0's steps (60k for the U-Net), as the paper and
   the released code do, instead of fine-tuned from π0; what the fine-tune shortcut costs.
-  On 2 cores its two trainings take about 2 h side by side, so it spans sessions
+  On 2 cores its two trainings take about 2 h side by side (Lift-5 seed 1: 3.1 h in all
+  with its evaluations, its first hour sharing the cores), so it spans sessions
   (``benchmarks/carry.py`` packs the run folder with its checkpoints).
 
 Each reruns the round-1 policies of both arms from the unit's own π0 and round-0
