@@ -18,8 +18,9 @@ Table I's SIME arm from the rebuilt π0, and the report pairs every variant that
 variants go to ``results/ablations/units/``. ``--report`` writes
 ``results/ablations/{selection,ablation}.{txt,json,png}`` with the paper's Can-20 gains beside
 ours (a variant run on several tasks also gets its gain averaged over them, beside Table I's
-SIME on the same seeds: ``{selection,ablation}_average.json``), ``rounds.{txt,json,png}``,
-and ``training.{txt,json}`` (``train120k``: all three arms trained twice as long, beside
+SIME on the same seeds: ``{selection,ablation}_average.json``), ``rounds.{txt,json,png}``
+with ``rounds_rise.json`` (each arm's rise over the last two rounds, the paper's "keeps
+rising" read as a paired interval), and ``training.{txt,json}`` (``train120k``: all three arms trained twice as long, beside
 Table I's same seeds).
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0          # first
@@ -131,6 +132,7 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
 }
 RERUN = "ablation_sime_rerun"
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
+LATE_SPAN = 2  # the rounds over which "keeps rising or fades" is read: 3 to 5 of five
 # Twice Table I's training for every policy, π0 included: pick-place-wall's success was still
 # rising at 60k steps and its outcomes were more decided by the state at 120k (results/diversity).
 # The paper's U-Net denoiser for every policy: on Can its π0 makes outcomes the state's (all or
@@ -557,9 +559,46 @@ def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def late_rise(task: str, runs: list[dict[str, Any]], span: int = LATE_SPAN) -> dict[str, Any] | None:
+    """Each arm's rise over the last ``span`` rounds, over the seeds that reached the last
+    round, paired over seeds and states: the paper's multi-round claim (Fig. 3) is that
+    SIME's keeps rising where the baseline's fades. None before any seed has ``span`` rounds."""
+    seeds = [next(iter(u["results"]["seeds"].values()))["rounds"] for u in runs]
+    last = max(len(s) for s in seeds) - 1
+    if last < span:
+        return None
+    done = [s for s in seeds if len(s) > last]
+    grids = [
+        np.stack([success_per_state(s[r]["init" if r == 0 else arm]["eval"]) for s in done])
+        for arm in ("baseline", "sime")
+        for r in (last - span, last)
+    ]
+    boot = bootstrap_means(grids)  # baseline then, baseline now, SIME then, SIME now
+    rise = {"baseline": boot[:, 1] - boot[:, 0], "sime": boot[:, 3] - boot[:, 2]}
+    return {
+        "task": task,
+        "rounds": [last - span, last],
+        "seeds": len(done),
+        **{f"{arm}_rise": float(grids[2 * i + 1].mean() - grids[2 * i].mean()) for i, arm in enumerate(("baseline", "sime"))},
+        **{f"{arm}_rise_ci": list(interval(rise[arm])) for arm in rise},
+        "sime_minus_baseline_rise_ci": list(interval(rise["sime"] - rise["baseline"])),
+    }
+
+
+def rise_line(r: dict[str, Any]) -> str:
+    first, last = r["rounds"]
+    return (
+        f"{r['task']}: rise from round {first} to {last} over the {r['seeds']} seed(s) that reached it: "
+        f"baseline {r['baseline_rise']:+.3f} {signed(r['baseline_rise_ci'])}, SIME {r['sime_rise']:+.3f} "
+        f"{signed(r['sime_rise_ci'])}, SIME - baseline {signed(r['sime_minus_baseline_rise_ci'])}"
+    )
+
+
 def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
     rows = [row for task, runs in sorted(rounds.items()) for row in rounds_rows(task, runs)]
     (OUT / "rounds.json").write_text(json.dumps(rows, indent=2))
+    rises = [r for task, runs in sorted(rounds.items()) if (r := late_rise(task, runs)) is not None]
+    (OUT / "rounds_rise.json").write_text(json.dumps(rises, indent=2))
     lines = [
         "multi-round table, held-out success per round (round 0 = pi0; 95% bootstrap CI over seeds and states)",
         "paper (Can-10 and Can-20, Fig. 3, given as a figure only): SIME keeps rising over 5 rounds; the baseline's gain fades",
@@ -572,6 +611,7 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
             f"{r['task']:<20}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
             f"{r['selected']['baseline']} / {r['selected']['sime']}"
         )
+    lines += [rise_line(r) for r in rises]
     (OUT / "rounds.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot_rounds(rows)
