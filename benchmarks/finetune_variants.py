@@ -12,6 +12,12 @@ of that recipe costs π0's easy states is tested one setting at a time (``VARIAN
 - ``finetune_5k``: a quarter of the fine-tune's steps (5k instead of 20k, the same cosine
   schedule compressed), to tell whether the easy-state cost grows with how far π1 drifts
   from π0.
+- ``length_cap``: only the kept successes no longer than the longest demo (``length_cap``
+  1.0). On Lift-5 seed 1 the kept episodes are of two kinds: direct grasps of 38–73 steps
+  with one gripper close (the demos: 42–73 steps, one close each), and longer ones, most of
+  them 149–200 steps of the 200-step limit with 3–7 closes, grasps closed on air and
+  reopened (14 of SIME's 35 kept, 69 % of their steps; 4 of the baseline's 15, 58 %). This
+  tells whether imitating that recovery is what costs π0's easy states.
 - ``retrain``: π1 trained from scratch for π0's steps (60k for the U-Net), as the paper and
   the released code do, instead of fine-tuned from π0; what the fine-tune shortcut costs.
   On 2 cores its two trainings take about 2 h side by side (Lift-5 seed 1: 3.1 h in all
@@ -66,6 +72,7 @@ VARIANTS: dict[str, tuple[dict[str, Any], str]] = {
     "demo_share": ({"demo_share": 0.5}, "windows drawn alike (Table I) or half of each batch from the demos"),
     "finetune_5k": ({"finetune_iterations": 5000}, "20k fine-tune steps (Table I) or 5k"),
     "retrain": ({"finetune": False, "finetune_iterations": None}, "fine-tuned from pi0 (Table I) or trained from scratch"),
+    "length_cap": ({"length_cap": 1.0}, "every kept success (Table I) or those no longer than the longest demo"),
 }
 # (label, arm, whose results): π0 and the Table I unit's arms, then the variant's reruns
 COLUMNS = (

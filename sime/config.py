@@ -65,6 +65,9 @@ class ImproveConfig:
         threshold: θ of inter-demo selection.
         max_selected: keep at most this many of the inter-demo stage's episodes, drawn at random
             (seed ``draw_seed``); null: all. Separates how much self-collected data is added from which.
+        length_cap: keep a selected episode only if it has at most this many times the longest
+            demo's steps (not in the paper; a success that took the episode limit is mostly
+            recovery, which π_{r+1} would imitate); null: any length.
         draw_seed: seed of the random draws of selection ``random`` and of ``max_selected``: a
             second draw of the same size tells which episodes were drawn from how many.
         retrain_offset: added to the training seed of every π_{r≥1} (its init, batches and diffusion
@@ -112,6 +115,7 @@ class ImproveConfig:
     selection: Selection = "inter_demo"
     threshold: float = 0.5
     max_selected: int | None = None
+    length_cap: float | None = None
     draw_seed: int = 0
     retrain_offset: int = 0
     intra: IntraSelection = "none"
@@ -150,6 +154,8 @@ class ImproveConfig:
             raise ValueError(f"threshold must be in [0, 1], got {self.threshold!r}")
         if self.max_selected is not None and self.max_selected < 0:
             raise ValueError(f"max_selected must be a non-negative count or null, got {self.max_selected!r}")
+        if self.length_cap is not None and not self.length_cap > 0:
+            raise ValueError(f"length_cap must be a positive multiple of the longest demo or null, got {self.length_cap!r}")
         for name in ("draw_seed", "retrain_offset"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be a non-negative int, got {getattr(self, name)!r}")
@@ -186,9 +192,15 @@ class ImproveConfig:
 
     def selector(self, reference: Sequence[Episode], demos: Sequence[Episode] = ()) -> Selector:
         """F: the inter-demo stage named by ``selection`` (the random control is size-matched to
-        SR < θ on ``reference``), capped at ``max_selected``; then, with ``intra="iql"``, IQL
-        segment weights fitted on ``demos`` ∪ the selection (paper, Method, "Intra-demo selection")."""
+        SR < θ on ``reference``), without episodes over ``length_cap`` × the longest of ``demos``,
+        capped at ``max_selected``; then, with ``intra="iql"``, IQL segment weights fitted on
+        ``demos`` ∪ the selection (paper, Method, "Intra-demo selection")."""
         inter = selection.by_name(self.selection, self.threshold, reference, seed=self.draw_seed)
+        if self.length_cap is not None:
+            if not demos:
+                raise ValueError("length_cap is a multiple of the longest demo: the selector needs the demos")
+            longest = max(len(d) for d in demos)
+            inter = selection.compose(inter, selection.no_longer_than(max(1, int(self.length_cap * longest))))
         if self.max_selected is not None:
             inter = selection.compose(inter, selection.at_most(self.max_selected, seed=self.draw_seed))
         if self.intra == "none":

@@ -79,6 +79,7 @@ def configs(draw):
             ),
             "max_episode_steps": draw(st.none() | st.integers(1, 1000)),
             "max_selected": draw(st.none() | st.integers(0, 100)),
+            "length_cap": draw(st.none() | st.floats(0.1, 10)),
             "draw_seed": draw(st.integers(0, 2**31)),
             "retrain_offset": draw(st.integers(0, 2**31)),
         },

@@ -5,7 +5,16 @@ from hypothesis import strategies as st
 from strategies import episodes
 
 from sime import Episode
-from sime.selection import at_most, compose, inter_demo, keep_mask, random_subset, state_success_rates, successes
+from sime.selection import (
+    at_most,
+    compose,
+    inter_demo,
+    keep_mask,
+    no_longer_than,
+    random_subset,
+    state_success_rates,
+    successes,
+)
 
 batches = st.lists(episodes(max_len=2), max_size=30)
 
@@ -62,6 +71,34 @@ def test_a_capped_config_keeps_at_most_that_many_hard_successes():
         ImproveConfig(max_selected=-1)
     with pytest.raises(ValueError, match="draw_seed must be a non-negative int, got -2"):
         ImproveConfig(draw_seed=-2)
+
+
+@given(st.lists(episodes(max_len=6), max_size=30), st.integers(1, 7))
+def test_no_longer_than_keeps_exactly_the_short_episodes_in_order(eps, steps):
+    kept = no_longer_than(steps)(eps)
+    assert [id(e) for e in kept] == [id(e) for e in eps if len(e) <= steps]
+
+
+def test_a_length_capped_config_drops_the_long_successes_of_hard_states():
+    from sime.config import ImproveConfig
+
+    def ep(state, success, steps):
+        return Episode({"obs": np.zeros((steps, 1))}, np.zeros((steps, 1)), success=success, initial_state_id=state)
+
+    demos = [ep(-1, True, 4), ep(-2, True, 6)]
+    eps = [ep(0, True, 6), ep(0, False, 9), ep(1, True, 7), ep(1, False, 3), ep(2, True, 12), ep(2, False, 2)]
+    eps += [ep(s, False, 2) for s in range(3)]  # every state at SR 1/3
+    assert [len(e) for e in ImproveConfig().selector(eps, demos)(eps)] == [6, 7, 12]
+    assert [len(e) for e in ImproveConfig(length_cap=1.0).selector(eps, demos)(eps)] == [6]
+    assert [len(e) for e in ImproveConfig(length_cap=2.0).selector(eps, demos)(eps)] == [6, 7, 12]
+    assert len(ImproveConfig(length_cap=1.0, max_selected=0).selector(eps, demos)(eps)) == 0
+    with pytest.raises(ValueError, match="needs the demos"):
+        ImproveConfig(length_cap=1.0).selector(eps)
+    for bad in (0, -1.5):
+        with pytest.raises(ValueError, match=f"length_cap must be a positive multiple of the longest demo or null, got {bad}"):
+            ImproveConfig(length_cap=bad)
+    with pytest.raises(ValueError, match="steps must be a positive int, got 0"):
+        no_longer_than(0)
 
 
 @given(batches)
