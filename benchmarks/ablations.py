@@ -20,8 +20,8 @@ variants go to ``results/ablations/units/``. ``--report`` writes
 ours (a variant run on several tasks also gets its gain averaged over them, beside Table I's
 SIME on the same seeds: ``{selection,ablation}_average.json``), ``rounds.{txt,json,png}``
 with ``rounds_rise.json`` (each arm's rise over the last two rounds, the paper's "keeps
-rising" read as a paired interval), and ``training.{txt,json}`` (``train120k``: all three arms trained twice as long, beside
-Table I's same seeds).
+rising" read as a paired interval), and ``training.{txt,json}`` (``train120k``: all three
+arms trained twice as long, beside Table I's same seeds).
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0          # first
     OMP_NUM_THREADS=1 python benchmarks/ablations.py pick-place-wall-v3 selection_random --seed 0
