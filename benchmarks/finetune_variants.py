@@ -17,7 +17,8 @@ of that recipe costs π0's easy states is tested one setting at a time (``VARIAN
   with one gripper close (the demos: 42–73 steps, one close each), and longer ones, most of
   them 149–200 steps of the 200-step limit with 3–7 closes, grasps closed on air and
   reopened (14 of SIME's 35 kept, 69 % of their steps; 4 of the baseline's 15, 58 %). This
-  tells whether imitating that recovery is what costs π0's easy states.
+  tells whether imitating that recovery is what costs π0's easy states (on that seed: a
+  third of SIME's easy-state loss, none of the baseline's; benchmarks/RESULTS.md).
 - ``retrain``: π1 trained from scratch for π0's steps (60k for the U-Net), as the paper and
   the released code do, instead of fine-tuned from π0; what the fine-tune shortcut costs.
   On 2 cores its two trainings take about 2 h side by side (Lift-5 seed 1: 3.1 h in all

@@ -66,8 +66,8 @@ class ImproveConfig:
         max_selected: keep at most this many of the inter-demo stage's episodes, drawn at random
             (seed ``draw_seed``); null: all. Separates how much self-collected data is added from which.
         length_cap: keep a selected episode only if it has at most this many times the longest
-            demo's steps (not in the paper; a success that took the episode limit is mostly
-            recovery, which π_{r+1} would imitate); null: any length.
+            demo's steps (not in the paper; it drops successes reached late, after retries
+            that π_{r+1} may imitate, e.g. Lift's regrasps near the limit); null: any length.
         draw_seed: seed of the random draws of selection ``random`` and of ``max_selected``: a
             second draw of the same size tells which episodes were drawn from how many.
         retrain_offset: added to the training seed of every π_{r≥1} (its init, batches and diffusion

@@ -92,9 +92,9 @@ def no_longer_than(steps: int) -> Selector:
     """Keep the episodes of at most ``steps`` steps, in their order.
 
     Not in the paper. A success that took most of the episode limit is mostly recovery (on
-    Lift, grasps closed on air and reopened before the one that lifts), and a policy trained on
-    it imitates the recovery with the success; ``compose(inter_demo(θ), no_longer_than(n))``
-    keeps the direct successes only.
+    Lift, grasps closed on air and reopened before the one that lifts), which a policy trained
+    on it may imitate with the success; ``compose(inter_demo(θ), no_longer_than(n))`` keeps the
+    direct successes only.
     """
     if not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be a positive int, got {steps!r}")
