@@ -532,14 +532,24 @@ def report_training(rows: list[dict[str, Any]]) -> None:
     print("\n".join(lines))
 
 
+def seed_rounds(runs: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+    """Each rounds unit's list of rounds (one seed per unit)."""
+    return [next(iter(u["results"]["seeds"].values()))["rounds"] for u in runs]
+
+
+def round_entry(rounds: list[dict[str, Any]], r: int, arm: str) -> dict[str, Any]:
+    """Round ``r``'s entry of ``arm``: round 0 is π0, shared by both arms."""
+    return rounds[r]["init" if r == 0 else arm]
+
+
 def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Held-out success per round and arm over the seeds that have reached that round (round
     0 is π0, shared by both arms), with the paired CI of SIME − baseline."""
-    seeds = [next(iter(u["results"]["seeds"].values()))["rounds"] for u in runs]
+    seeds = seed_rounds(runs)
     rows = []
     for r in range(max(len(s) for s in seeds)):
         done = [s for s in seeds if len(s) > r]
-        entries = {arm: [s[r]["init" if r == 0 else arm] for s in done] for arm in ("baseline", "sime")}
+        entries = {arm: [round_entry(s, r, arm) for s in done] for arm in ("baseline", "sime")}
         grids = [np.stack([success_per_state(e["eval"]) for e in entries[arm]]) for arm in ("baseline", "sime")]
         boot = bootstrap_means(grids)
         rows.append(
@@ -563,13 +573,13 @@ def late_rise(task: str, runs: list[dict[str, Any]], span: int = LATE_SPAN) -> d
     """Each arm's rise over the last ``span`` rounds, over the seeds that reached the last
     round, paired over seeds and states: the paper's multi-round claim (Fig. 3) is that
     SIME's keeps rising where the baseline's fades. None before any seed has ``span`` rounds."""
-    seeds = [next(iter(u["results"]["seeds"].values()))["rounds"] for u in runs]
+    seeds = seed_rounds(runs)
     last = max(len(s) for s in seeds) - 1
     if last < span:
         return None
     done = [s for s in seeds if len(s) > last]
     grids = [
-        np.stack([success_per_state(s[r]["init" if r == 0 else arm]["eval"]) for s in done])
+        np.stack([success_per_state(round_entry(s, r, arm)["eval"]) for s in done])
         for arm in ("baseline", "sime")
         for r in (last - span, last)
     ]

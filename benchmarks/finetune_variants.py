@@ -13,7 +13,7 @@ of that recipe costs π0's easy states is tested one setting at a time (``VARIAN
   schedule compressed), to tell whether the easy-state cost grows with how far π1 drifts
   from π0.
 - ``length_cap``: only the kept successes no longer than the longest demo (``length_cap``
-  1.0). On Lift-5 seed 1 the kept episodes are of two kinds: direct grasps of 38–73 steps
+  1.0). On Lift-5 seed 1 the kept episodes are of two kinds: direct grasps of 38–70 steps
   with one gripper close (the demos: 42–73 steps, one close each), and longer ones, most of
   them 149–200 steps of the 200-step limit with 3–7 closes, grasps closed on air and
   reopened (14 of SIME's 35 kept, 69 % of their steps; 4 of the baseline's 15, 58 %). This
