@@ -78,6 +78,7 @@ from table1 import (
     success_per_state,
     unit_config,
     unit_name,
+    unit_rounds,
     wall_clock,
     with_ci,
 )
@@ -238,7 +239,7 @@ def adopt_pi0(source: Path, target: Path, config: ImproveConfig, seed: int, vari
 
 def same_pi0(results: dict[str, Any], table1: dict[str, Any]) -> bool:
     """Whether π0's held-out (and, where measured, in-sample) per-state successes equal the Table I unit's."""
-    mine, theirs = (next(iter(r["seeds"].values()))["rounds"][0]["init"]["eval"] for r in (results, table1))
+    mine, theirs = (unit_rounds(r)[0]["init"]["eval"] for r in (results, table1))
     pairs = [(mine, theirs)] + ([(mine["in_sample"], theirs["in_sample"])] if "in_sample" in theirs else [])
     return all(a["per_state_successes"] == b["per_state_successes"] for a, b in pairs)
 
@@ -415,7 +416,7 @@ def average_line(r: dict[str, Any]) -> str:
 
 def round1(unit: dict[str, Any]) -> dict[str, Any]:
     """The SIME arm's round-1 entry of a unit (one training seed)."""
-    return next(iter(unit["results"]["seeds"].values()))["rounds"][1]["sime"]
+    return unit_rounds(unit["results"])[1]["sime"]
 
 
 def table1_unit(task: str, seed: int) -> dict[str, Any]:
@@ -503,8 +504,7 @@ def training_row(task: str, variant: str, runs: list[dict[str, Any]]) -> dict[st
             row[f"{arm}_{training}_ci"] = list(interval(col[(training, arm)]))
         row[f"sime_minus_baseline_{training}_ci"] = list(interval(col[(training, "sime")] - col[(training, "baseline")]))
         row[f"selected_{training}"] = {
-            arm: [next(iter(r["seeds"].values()))["rounds"][1][arm]["selected"] for r in sources[training]]
-            for arm in ("baseline", "sime")
+            arm: [unit_rounds(r)[1][arm]["selected"] for r in sources[training]] for arm in ("baseline", "sime")
         }
     row["pi0_minus_table1_ci"] = list(interval(col[(variant, "pi0")] - col[("table1", "pi0")]))
     return row
@@ -534,7 +534,7 @@ def report_training(rows: list[dict[str, Any]]) -> None:
 
 def seed_rounds(runs: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
     """Each rounds unit's list of rounds (one seed per unit)."""
-    return [next(iter(u["results"]["seeds"].values()))["rounds"] for u in runs]
+    return [unit_rounds(u["results"]) for u in runs]
 
 
 def round_entry(rounds: list[dict[str, Any]], r: int, arm: str) -> dict[str, Any]:

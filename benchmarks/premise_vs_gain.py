@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from table1 import denoiser_of, load_units, per_state, row_of
+from table1 import denoiser_of, load_units, per_state, row_of, unit_rounds
 
 from sime.metrics import bootstrap_means, interval, outcome_stats
 
@@ -36,7 +36,7 @@ RESAMPLES = 2000
 def pi0_outcomes(results: dict[str, Any]) -> np.ndarray:
     """π0's held-out (states, attempts) 0/1 outcomes, rebuilt from its per-state counts
     (the order of attempts within a state changes none of the statistics)."""
-    entry = next(iter(results["seeds"].values()))["rounds"][0]["init"]["eval"]
+    entry = unit_rounds(results)[0]["init"]["eval"]
     counts = np.asarray(entry["per_state_successes"])
     return (np.arange(entry["attempts"])[None, :] < counts[:, None]).astype(float)
 
@@ -70,7 +70,7 @@ def collection_rescue(results: dict[str, Any]) -> dict[str, Any]:
     in its 5 collection attempts (the baseline arm's data) SIME's collection solved at least
     once, and the reverse. Early stopping cuts only states that reached 3 successes, so a
     state's never-solved count is complete."""
-    rounds = next(iter(results["seeds"].values()))["rounds"]
+    rounds = unit_rounds(results)
     base, sime = (np.asarray(rounds[1][arm]["collected"]["per_state_successes"]) for arm in ("baseline", "sime"))
     return {
         "collect_never_solved_pi0": int((base == 0).sum()),

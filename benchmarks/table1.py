@@ -223,10 +223,15 @@ def run_unit(task: str, seed: int, parallel_arms: bool = False, denoiser: str = 
     return out
 
 
+def unit_rounds(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """The rounds of a unit's results.json (a unit holds one training seed)."""
+    return next(iter(results["seeds"].values()))["rounds"]
+
+
 def per_state(results: dict[str, Any], arm: str, in_sample: bool = False) -> np.ndarray:
     """Per-state success rates of an arm's policy (pi0: round 0; the others: round 1)."""
-    seed = next(iter(results["seeds"].values()))
-    entry = seed["rounds"][0]["init"] if arm == "pi0" else seed["rounds"][1][arm]
+    rounds = unit_rounds(results)
+    entry = rounds[0]["init"] if arm == "pi0" else rounds[1][arm]
     return success_per_state(entry["eval"]["in_sample"] if in_sample else entry["eval"])
 
 
