@@ -72,6 +72,7 @@ from table1 import (
     DENOISERS,
     TASKS,
     per_state,
+    round_entry,
     row_name,
     row_of,
     signed,
@@ -535,11 +536,6 @@ def report_training(rows: list[dict[str, Any]]) -> None:
 def seed_rounds(runs: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
     """Each rounds unit's list of rounds (one seed per unit)."""
     return [unit_rounds(u["results"]) for u in runs]
-
-
-def round_entry(rounds: list[dict[str, Any]], r: int, arm: str) -> dict[str, Any]:
-    """Round ``r``'s entry of ``arm``: round 0 is π0, shared by both arms."""
-    return rounds[r]["init" if r == 0 else arm]
 
 
 def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -228,10 +228,14 @@ def unit_rounds(results: dict[str, Any]) -> list[dict[str, Any]]:
     return next(iter(results["seeds"].values()))["rounds"]
 
 
+def round_entry(rounds: list[dict[str, Any]], r: int, arm: str) -> dict[str, Any]:
+    """Round ``r``'s entry of ``arm``: round 0 is π0, shared by both arms."""
+    return rounds[r]["init" if r == 0 else arm]
+
+
 def per_state(results: dict[str, Any], arm: str, in_sample: bool = False) -> np.ndarray:
     """Per-state success rates of an arm's policy (pi0: round 0; the others: round 1)."""
-    rounds = unit_rounds(results)
-    entry = rounds[0]["init"] if arm == "pi0" else rounds[1][arm]
+    entry = round_entry(unit_rounds(results), 0 if arm == "pi0" else 1, arm)
     return success_per_state(entry["eval"]["in_sample"] if in_sample else entry["eval"])
 
 
