@@ -268,6 +268,8 @@ class EpisodeStore:
 
     def consolidate(self, masks: Mapping[str, Sequence[int]] | None = None) -> Path:
         """Write every episode into the robomimic file at ``path`` and drop the parts (and their folder, once empty)."""
+        if self.path.exists() and not self._part_files and masks is None and read_env_args(self.path) == self.env_args:
+            return self.path  # nothing new: a rewrite would change its bytes and mtime, so a carried run would re-pack it
         self._consolidated = self.episodes()
         write_hdf5(self.path, self._consolidated, self.env_args, masks)
         for part in self._part_files:

@@ -112,6 +112,20 @@ def test_store_consolidates_and_refuses_duplicates(tmp_path):
     assert read_env_args(store.consolidate())["env_name"] == "Lift"
 
 
+def test_consolidating_a_finished_store_leaves_its_file_alone(tmp_path):
+    eps = unique_keyed([Episode({"o": np.full((3, 1), i)}, np.zeros((3, 1))) for i in range(3)])
+    store = EpisodeStore(tmp_path / "run.hdf5", env_args={"env_name": "Lift"})
+    store.extend(eps)
+    path = store.consolidate()
+    before = (path.read_bytes(), path.stat().st_mtime_ns)
+    time.sleep(0.01)
+    EpisodeStore(path).consolidate()  # a resumed run reopens every finished store
+    assert (path.read_bytes(), path.stat().st_mtime_ns) == before
+    EpisodeStore(path, env_args={"env_name": "Can"}).consolidate()  # new env args are written, not dropped
+    assert read_env_args(path)["env_name"] == "Can"
+    assert len(read_hdf5(path)) == 3
+
+
 def test_a_truncated_part_is_set_aside_and_does_not_block_the_resume(tmp_path):
     eps = unique_keyed([Episode({"o": np.full((3, 1), i)}, np.zeros((3, 1))) for i in range(3)])
     store = EpisodeStore(tmp_path / "run.hdf5")
