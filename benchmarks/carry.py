@@ -1,28 +1,38 @@
 """Carry an unfinished run folder from one session to the next through git.
 
 A U-Net Table I unit takes ~5 h of this CPU and a session 3 h, and a new session gets a
-fresh checkout: the ignored ``runs/`` folder does not survive it. ``pack`` writes what a
-resume needs into one ``benchmarks/inflight/<unit>.tar.xz`` to commit; ``unpack`` lays it
-back where the same table1 command resumes from it (:func:`sime.loop.ImproveRun.run`
-decides what is done from the files alone).
+fresh checkout: the ignored ``runs/`` folder does not survive it. ``pack`` mirrors what a
+resume needs into ``benchmarks/inflight/<unit>/`` to commit; ``unpack`` lays it back where
+the same table1 command resumes from it (:func:`sime.loop.ImproveRun.run` decides what is
+done from the files alone).
 
-To keep the bundle small, a finished checkpoint (step ≥ its ``iterations``) keeps only what
+A bundle holds one xz file per run file (``files/<path>.xz``) and ``manifest.json`` with
+each file's sha256 and mtime. A repack rewrites only the files whose content changed, so a
+finished evaluation (~20 MB) enters git once, not once per session: a submission's diffs are
+capped, and re-storing a whole run each session is what got one refused.
+
+To keep it small, a finished checkpoint (step ≥ its ``iterations``) keeps only what
 inference and fine-tuning read (config, EMA weights, step, metadata): the raw weights and the
 optimizer's moments are what resuming its training would need, and it never resumes. An
 unfinished one is carried whole. Stray ``*.tmp`` files of a killed write are left out.
 
     python benchmarks/carry.py pack runs/table1/Can-10demos-unet_seed1      # -> benchmarks/inflight/
-    python benchmarks/carry.py unpack benchmarks/inflight/Can-10demos-unet_seed1.tar.xz runs/table1
+    python benchmarks/carry.py unpack benchmarks/inflight/Can-10demos-unet_seed1 runs/table1
     python benchmarks/carry.py pack runs/finetune_variants/retrain/Lift-5demos-unet_seed1 --out-dir benchmarks/inflight/retrain
 
-Delete a bundle (``git rm``) once its unit has finished and its results are committed.
+``unpack`` also reads the single-file ``<unit>.tar.xz`` bundles of earlier sessions.
+Delete a bundle (``git rm -r``) once its unit has finished and its results are committed.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import io
 import json
+import lzma
+import os
+import shutil
 import subprocess
 import tarfile
 from pathlib import Path
@@ -31,6 +41,7 @@ from typing import Any
 import torch
 
 INFLIGHT = Path(__file__).parent / "inflight"
+MANIFEST = "manifest.json"
 # What load_policy, checkpoint_metadata and fine-tuning read from a finished checkpoint.
 INFERENCE_KEYS = ("policy_config", "train_config", "ema", "step", "metadata")
 
@@ -47,39 +58,115 @@ def carried_files(run: Path) -> list[Path]:
     return sorted(p for p in run.rglob("*") if p.is_file() and not p.name.endswith(".tmp"))
 
 
-def pack(run: Path, out_dir: Path = INFLIGHT) -> Path:
-    """Write ``run`` (a run folder) to ``out_dir/<run name>.tar.xz``, finished checkpoints slimmed."""
+def sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def carried_bytes(path: Path) -> tuple[bytes, bool]:
+    """What the bundle stores for ``path`` and whether it is a slimmed checkpoint."""
+    raw = path.read_bytes()
+    if path.suffix != ".pt":
+        return raw, False
+    small = slim(torch.load(io.BytesIO(raw), map_location="cpu", weights_only=False))
+    if small is None:
+        return raw, False
+    buffer = io.BytesIO()
+    torch.save(small, buffer)
+    return buffer.getvalue(), True
+
+
+def read_manifest(bundle: Path) -> dict[str, Any]:
+    path = bundle / MANIFEST
+    return json.loads(path.read_text()) if path.exists() else {"files": {}}
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def pack(run: Path, out_dir: Path = INFLIGHT) -> tuple[Path, int, int]:
+    """Mirror ``run`` into ``out_dir/<run name>/``; returns the bundle and how many files were
+    written and kept as they were. A file is kept when the run's copy is the one packed last
+    time, or the one ``unpack`` laid out from it (a slimmed checkpoint differs from its source)."""
     if not (run / "config.json").exists():
         raise SystemExit(f"{run} is not a run folder (no config.json)")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    out = out_dir / f"{run.name}.tar.xz"
+    bundle = out_dir / run.name
+    old = read_manifest(bundle)["files"]
+    files, written = {}, 0
+    for path in carried_files(run):
+        rel = path.relative_to(run).as_posix()
+        source = sha256(path.read_bytes())
+        entry = old.get(rel)
+        if entry and source in (entry["sha256"], entry["source_sha256"]) and (bundle / "files" / f"{rel}.xz").exists():
+            files[rel] = dict(entry, mtime_ns=path.stat().st_mtime_ns)
+            continue
+        data, slimmed = carried_bytes(path)
+        _write_atomic(bundle / "files" / f"{rel}.xz", lzma.compress(data))
+        files[rel] = {"sha256": sha256(data), "source_sha256": source, "mtime_ns": path.stat().st_mtime_ns, "slimmed": slimmed}
+        written += 1
+    for rel in set(old) - set(files):
+        (bundle / "files" / f"{rel}.xz").unlink(missing_ok=True)
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    slimmed = []
-    with tarfile.open(out.with_suffix(".tmp"), "w:xz") as tar:
-        for path in carried_files(run):
-            arcname = str(Path(run.name) / path.relative_to(run))
-            payload = torch.load(path, map_location="cpu", weights_only=False) if path.suffix == ".pt" else None
-            small = slim(payload) if payload is not None else None
-            if small is None:
-                tar.add(path, arcname)
-                continue
-            buffer = io.BytesIO()
-            torch.save(small, buffer)
-            info = tar.gettarinfo(path, arcname)  # keeps the mtime: wall_clock closes a killed session by it
-            info.size = buffer.tell()
-            buffer.seek(0)
-            tar.addfile(info, buffer)
-            slimmed.append(arcname)
-        note = json.dumps({"packed_at_commit": commit, "slimmed_checkpoints": slimmed}, indent=2).encode()
-        info = tarfile.TarInfo(f"{run.name}/carry.json")  # mtime 0: never the newest file wall_clock reads
-        info.size = len(note)
-        tar.addfile(info, io.BytesIO(note))
-    out.with_suffix(".tmp").replace(out)
-    return out
+    _write_atomic(bundle / MANIFEST, json.dumps({"packed_at_commit": commit, "files": files}, indent=1, sort_keys=True).encode())
+    _prune_empty_folders(bundle / "files")
+    check(bundle)
+    return bundle, written, len(files) - written
+
+
+def _prune_empty_folders(root: Path) -> None:
+    for folder in sorted((p for p in root.rglob("*") if p.is_dir()), key=lambda p: len(p.parts), reverse=True):
+        if not any(folder.iterdir()):
+            folder.rmdir()
+
+
+def _unpacked(bundle: Path, rel: str, entry: dict[str, Any]) -> bytes:
+    try:
+        data = lzma.decompress((bundle / "files" / f"{rel}.xz").read_bytes())
+    except (OSError, lzma.LZMAError) as err:
+        raise SystemExit(f"{bundle}: cannot read {rel} ({err})") from err
+    if sha256(data) != entry["sha256"]:
+        raise SystemExit(f"{bundle}: {rel} does not match its sha256 in {MANIFEST}: the bundle is damaged")
+    return data
+
+
+def check(bundle: Path) -> int:
+    """Decompress every file of ``bundle`` and compare it with the manifest; returns the count."""
+    files = read_manifest(bundle)["files"]
+    for rel, entry in files.items():
+        _unpacked(bundle, rel, entry)
+    return len(files)
 
 
 def unpack(bundle: Path, runs: Path) -> Path:
-    """Lay ``bundle`` out under ``runs``; refuse to overwrite a run folder that already exists."""
+    """Lay ``bundle`` out under ``runs`` with the packed mtimes; refuse to overwrite a run folder
+    that exists. Files go to a hidden folder first, renamed once all match their sha256."""
+    if bundle.is_file():
+        return _unpack_tar(bundle, runs)
+    if not (bundle / MANIFEST).exists():
+        raise SystemExit(f"{bundle} is not a bundle (no {MANIFEST})")
+    target = runs / bundle.name
+    if target.exists():
+        raise SystemExit(f"{target} exists: move it away first, so nothing newer is overwritten")
+    staging = runs / f".{bundle.name}.unpacking"
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        for rel, entry in read_manifest(bundle)["files"].items():
+            path = staging / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(_unpacked(bundle, rel, entry))
+            os.utime(path, ns=(entry["mtime_ns"], entry["mtime_ns"]))  # wall_clock closes a killed session by mtime
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    staging.replace(target)
+    return target
+
+
+def _unpack_tar(bundle: Path, runs: Path) -> Path:
+    """The single-file bundles earlier sessions committed (``<unit>.tar.xz``)."""
     with tarfile.open(bundle, "r:xz") as tar:
         names = {Path(m.name).parts[0] for m in tar.getmembers()}
         if len(names) != 1:
@@ -94,7 +181,7 @@ def unpack(bundle: Path, runs: Path) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("pack", help="bundle a run folder into benchmarks/inflight/")
+    p = sub.add_parser("pack", help="mirror a run folder into benchmarks/inflight/<unit>/")
     p.add_argument("run", type=Path)
     p.add_argument("--out-dir", type=Path, default=INFLIGHT, help="where the bundle goes (default: %(default)s)")
     u = sub.add_parser("unpack", help="lay a bundle out under a runs folder")
@@ -102,8 +189,9 @@ def main() -> None:
     u.add_argument("runs", type=Path)
     args = parser.parse_args()
     if args.command == "pack":
-        out = pack(args.run, args.out_dir)
-        print(f"{out}: {out.stat().st_size / 2**20:.1f} MiB")
+        bundle, written, kept = pack(args.run, args.out_dir)
+        size = sum(f.stat().st_size for f in bundle.rglob("*") if f.is_file()) / 2**20
+        print(f"{bundle}: {written} files written, {kept} kept as they were, {size:.1f} MiB")
     else:
         print(f"unpacked into {unpack(args.bundle, args.runs)}")
 
