@@ -118,7 +118,13 @@ def unit_modes(run: Path) -> dict[str, Any]:
     if missing:
         raise SystemExit(f"{run}: round 0 has not finished, missing {missing}")
     theta = cfg["threshold"]
-    result: dict[str, Any] = {"task": cfg["task"], "seed": seed, "threshold": theta, "sources": [COLLECTION, HELD_OUT]}
+    result: dict[str, Any] = {
+        "unit": run.name,
+        "task": cfg["task"],
+        "seed": seed,
+        "threshold": theta,
+        "sources": [COLLECTION, HELD_OUT],
+    }
     result["collection"] = compare_to_pi0(folder, COLLECTION, theta)
     if all((folder / p).exists() for p in HELD_OUT.values()):
         result["held_out"] = compare_to_pi0(folder, HELD_OUT, None)
@@ -135,7 +141,7 @@ def compare_to_pi0(folder: Path, sources: dict[str, str], threshold: float | Non
 
 def write_unit(run: Path) -> Path:
     result = unit_modes(run)
-    out = OUT / f"{result['task']}_seed{result['seed']}.json"
+    out = OUT / f"{run.name}.json"  # the unit's name: an MLP and a U-Net unit share task and seed
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     return out
@@ -151,13 +157,13 @@ def report() -> None:
         "state (the baseline arm's round-0 data), SIME = its collection on the same 100 states",
         "(early-stopped); held-out states: pi0, baseline pi1 and SIME pi1' evaluated 100 x 5.",
         "novel = attempts on a route pi0 never took from that state; selected = successes from states below theta",
-        f"{'unit':24} {'states':10} {'policy':9} {'attempts':>8}  {'over/left/right/none':23} {'multi-route':>11} "
+        f"{'unit':30} {'states':10} {'policy':9} {'attempts':>8}  {'over/left/right/none':23} {'multi-route':>11} "
         f"{'novel':>6} {'novel SR':>8}  {'selected':>8} {'sel. novel':>10}",
     ]
     for u in units:
         for part in ("collection", "held_out"):
             for arm, s in u.get(part, {}).items():
-                lines.append(row(f"{u['task']} seed{u['seed']}", part, arm, s))
+                lines.append(row(unit_label(u), part, arm, s))
     (OUT / "table.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot(units)
@@ -168,7 +174,12 @@ def row(unit: str, part: str, arm: str, s: dict[str, Any]) -> str:
     novel = f"{s['novel']:6.3f} {fmt(s['novel_success']):>8}" if "novel" in s else f"{'-':>6} {'-':>8}"
     sel = s.get("selected")
     chosen = f"{sel['attempts']:8d} {fmt(sel.get('novel')):>10}" if sel else f"{'-':>8} {'-':>10}"
-    return f"{unit:24} {part:10} {arm:9} {s['attempts']:8d}  {routes:23} {s['multi_route_states']:11.3f} {novel}  {chosen}"
+    return f"{unit:30} {part:10} {arm:9} {s['attempts']:8d}  {routes:23} {s['multi_route_states']:11.3f} {novel}  {chosen}"
+
+
+def unit_label(unit: dict[str, Any]) -> str:
+    """A unit's run-folder name; files written before it was recorded are MLP units."""
+    return unit.get("unit", f"{unit['task']}_seed{unit['seed']}")
 
 
 def fmt(value: float | None) -> str:
@@ -191,7 +202,7 @@ def plot(units: list[dict[str, Any]]) -> None:
     ax.set_xticks(range(len(bars)), [f"{arm}\n{'coll.' if p == 'collection' else 'held-out'}" for _, p, arm in bars], fontsize=5)
     for u in units:  # the unit's name under its group of bars
         where = [i for i, (v, _, _) in enumerate(bars) if v is u]
-        name = f"{u['task'].removesuffix('-v3')} seed {u['seed']}"
+        name = unit_label(u).replace("-v3", "")
         ax.text(np.mean(where), -0.16, name, ha="center", va="top", fontsize=6, transform=ax.get_xaxis_transform())
     ax.set_ylabel("share of attempts")
     ax.set_title("route round the wall", fontsize=9)
