@@ -62,9 +62,8 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def carried_bytes(path: Path) -> tuple[bytes, bool]:
-    """What the bundle stores for ``path`` and whether it is a slimmed checkpoint."""
-    raw = path.read_bytes()
+def carried_bytes(path: Path, raw: bytes) -> tuple[bytes, bool]:
+    """What the bundle stores for ``path`` (whose content is ``raw``) and whether it is a slimmed checkpoint."""
     if path.suffix != ".pt":
         return raw, False
     small = slim(torch.load(io.BytesIO(raw), map_location="cpu", weights_only=False))
@@ -98,12 +97,13 @@ def pack(run: Path, out_dir: Path = INFLIGHT) -> tuple[Path, int, int]:
     files, written = {}, 0
     for path in carried_files(run):
         rel = path.relative_to(run).as_posix()
-        source = sha256(path.read_bytes())
+        raw = path.read_bytes()
+        source = sha256(raw)
         entry = old.get(rel)
         if entry and source in (entry["sha256"], entry["source_sha256"]) and (bundle / "files" / f"{rel}.xz").exists():
             files[rel] = dict(entry, mtime_ns=path.stat().st_mtime_ns)
             continue
-        data, slimmed = carried_bytes(path)
+        data, slimmed = carried_bytes(path, raw)
         _write_atomic(bundle / "files" / f"{rel}.xz", lzma.compress(data))
         files[rel] = {"sha256": sha256(data), "source_sha256": source, "mtime_ns": path.stat().st_mtime_ns, "slimmed": slimmed}
         written += 1
