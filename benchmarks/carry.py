@@ -132,12 +132,11 @@ def _unpacked(bundle: Path, rel: str, entry: dict[str, Any]) -> bytes:
     return data
 
 
-def check(bundle: Path) -> int:
-    """Decompress every file of ``bundle`` and compare it with the manifest; returns the count."""
-    files = read_manifest(bundle)["files"]
-    for rel, entry in files.items():
+def check(bundle: Path) -> None:
+    """Decompress every file of ``bundle`` and compare it with the manifest (kept files too: a
+    repack must not hide an archive damaged since the last one)."""
+    for rel, entry in read_manifest(bundle)["files"].items():
         _unpacked(bundle, rel, entry)
-    return len(files)
 
 
 def unpack(bundle: Path, runs: Path) -> Path:
