@@ -6,7 +6,9 @@ rounds variant runs both arms for five rounds. Each variant takes from the Table
 its task and seed what it cannot change: the demos and π0 with its evaluations, for
 ``rounds5`` the whole of round 0 and 1, and for a variant that changes only what follows the
 collection (``selection_sr_iql``) the SIME arm's round-0 rollouts where the run folder has
-them. So the Table I unit must have run first; where its run folder is gone (a new checkout
+them; a variant whose collection another variant of the unit has played with Table I's π0
+(``selection_none`` after ``selection_random``) takes it from that variant's run. So the
+Table I unit must have run first; where its run folder is gone (a new checkout
 keeps ``results/`` but not ``runs/``) the variant rebuilds those from the same seeds and
 records in ``pi0_equals_table1`` whether π0's evaluations came out equal to the committed
 unit's (training and rollouts are deterministic on one machine: the pairing holds only if
@@ -61,6 +63,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import filecmp
 import json
 import shutil
 from pathlib import Path
@@ -92,6 +95,7 @@ from sime.diffusion.train import checkpoint_metadata
 from sime.loop import run_improve
 from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd
 from sime.protocol import merge
+from sime.storage import parts_folder
 
 HERE = Path(__file__).parent
 OUT = HERE / "results" / "ablations"
@@ -172,11 +176,35 @@ def shared_paths(seed: int, variant: str, config: ImproveConfig) -> list[str]:
     return ["demos.hdf5", f"{init}/policy.pt", *(f"{init}/{e}" for e in evals)]
 
 
-def same_collection(config: ImproveConfig, seed: int) -> bool:
-    """Whether ``config`` collects the SIME arm's round 0 as Table I's unit does: it differs
-    from it only in fields read after the collection (selection, intra-demo weights, arms)."""
-    mine, table1 = config.to_dict(), unit_config(config.task, seed, config.policy["denoiser"]).to_dict()
-    return all(mine[k] == table1[k] for k in mine if k not in AFTER_COLLECTION)
+def same_collection(config: ImproveConfig, other: ImproveConfig) -> bool:
+    """Whether ``config`` collects the SIME arm's round 0 as ``other`` does: they differ only in
+    fields read after the collection (selection, intra-demo weights, arms)."""
+    mine, theirs = config.to_dict(), other.to_dict()
+    return all(mine[k] == theirs.get(k) for k in mine if k not in AFTER_COLLECTION)
+
+
+def collected_by(config: ImproveConfig, seed: int, base: Path, name: str) -> Path | None:
+    """The run folder holding a finished SIME round-0 collection (``collection(seed)``) that
+    ``config`` would play again bit for bit (same seeds, same machine): Table I's unit's run
+    ``base``, or another variant's of the same unit ``name`` (``selection_none`` and
+    ``selection_random`` both collect without early stopping) whose π0 is Table I's, byte for byte."""
+    pi0 = f"seed{seed}/round0/init/policy.pt"
+    table1 = unit_config(config.task, seed, config.policy["denoiser"])
+    candidates = [(base, table1)] + [
+        (run, ImproveConfig.from_file(run / "config.json"))
+        for run in sorted(RUNS.glob(f"{name}_*"))
+        if (run / "config.json").exists() and (run / pi0).exists() and filecmp.cmp(run / pi0, base / pi0, shallow=False)
+    ]
+    for folder, other in candidates:
+        played = folder / collection(seed)
+        if played.exists() and not parts_folder(played).exists() and same_collection(config, other):
+            return folder
+    return None
+
+
+def collection(seed: int) -> str:
+    """Where a run keeps the SIME arm's round-0 collection of training seed ``seed``."""
+    return f"seed{seed}/round0/sime/collect.hdf5"
 
 
 def run_variant(
@@ -202,9 +230,9 @@ def run_variant(
         print(f"{base} lacks {shared}: the variant rebuilds them (demos, pi0 and its evaluations)")
     else:
         copy_missing(base, run, shared, f"run {command} first")
-        collection = f"seed{seed}/round0/sime/collect.hdf5"
-        if same_collection(config, seed) and (base / collection).exists():
-            copy_missing(base, run, [collection], "")  # the same rollouts: replaying them would give these
+        source = collected_by(config, seed, base, name)
+        if source is not None:  # the same rollouts: replaying them would give these
+            copy_missing(source, run, [collection(seed)], "")
     if pi0 is not None:
         adopt_pi0(pi0, run / f"seed{seed}" / "round0" / "init" / "policy.pt", config, seed, variant)
     with wall_clock(run) as sessions:
