@@ -138,6 +138,7 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
 }
 RERUN = "ablation_sime_rerun"
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
+TASK_WIDTH = len("pick-place-wall-v3-unet") + 2  # the text tables' first column, the longest row name
 LATE_SPAN = 2  # the rounds over which "keeps rising or fades" is read: 3 to 5 of five
 # Twice Table I's training for every policy, π0 included: pick-place-wall's success was still
 # rising at 60k steps and its outcomes were more decided by the state at 120k (results/diversity).
@@ -477,7 +478,7 @@ def report() -> None:
         (OUT / f"{table}_average.json").write_text(json.dumps(averages, indent=2))
         lines = [
             f"{table} table, SIME arm pi1' on held-out states (95% bootstrap CI over seeds and states); paper: Can-20",
-            f"{'task':<20}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}  "
+            f"{'task':<{TASK_WIDTH}}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}  "
             f"{'Table I SIME, same seeds':>24}  {'difference CI':>16}  {'+ training':>16}  {'rerun SIME, same pi0':>20}  "
             f"{'difference CI':>16}  {'+ training':>16}  selected  collection success",
         ]
@@ -495,7 +496,7 @@ def report() -> None:
                 for key in ("minus_table1_sime_with_training_ci", "minus_rerun_sime_with_training_ci")
             )
             lines.append(
-                f"{r['task']:<20}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}  "
+                f"{r['task']:<{TASK_WIDTH}}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}  "
                 f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {wide:>16}  {rerun:>20}  {rerun_diff:>16}  "
                 f"{rerun_wide:>16}  {r['selected']}  " + " ".join(f"{c:.2f}" for c in r["collect_success"])
             )
@@ -545,7 +546,7 @@ def report_training(rows: list[dict[str, Any]]) -> None:
         "training: every policy as Table I trains it (MLP, 60k steps) or as the variant does (train120k: 120k steps;",
         "unet: the U-Net denoiser), same seeds, demos and held-out states",
         "(95% bootstrap CI over seeds and states; pairs share states)",
-        f"{'task':<20}{'training':>10}{'seeds':>6}  {'pi0':>22}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
+        f"{'task':<{TASK_WIDTH}}{'training':>10}{'seeds':>6}  {'pi0':>22}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
     ]
     for r in rows:
         for training in ("table1", r["variant"]):
@@ -553,10 +554,10 @@ def report_training(rows: list[dict[str, Any]]) -> None:
             diff = signed(r[f"sime_minus_baseline_{training}_ci"])
             chosen = r[f"selected_{training}"]
             lines.append(
-                f"{r['task']:<20}{training:>10}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
+                f"{r['task']:<{TASK_WIDTH}}{training:>10}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
                 f"{chosen['baseline']} / {chosen['sime']}"
             )
-        lines.append(f"{'':<20}pi0 {r['variant']} - Table I: {signed(r['pi0_minus_table1_ci'])}")
+        lines.append(f"{'':<{TASK_WIDTH}}pi0 {r['variant']} - Table I: {signed(r['pi0_minus_table1_ci'])}")
     (OUT / "training.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -636,13 +637,13 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
     lines = [
         "multi-round table, held-out success per round (round 0 = pi0; 95% bootstrap CI over seeds and states)",
         "paper (Can-10 and Can-20, Fig. 3, given as a figure only): SIME keeps rising over 5 rounds; the baseline's gain fades",
-        f"{'task':<20}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
+        f"{'task':<{TASK_WIDTH}}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
     ]
     for r in rows:
         cells = [with_ci(r, arm) for arm in ("baseline", "sime")]
         diff = signed(r["sime_minus_baseline_ci"])
         lines.append(
-            f"{r['task']:<20}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
+            f"{r['task']:<{TASK_WIDTH}}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
             f"{r['selected']['baseline']} / {r['selected']['sime']}"
         )
     lines += [rise_line(r) for r in rises]
