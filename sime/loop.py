@@ -399,11 +399,14 @@ def _exit_with_parent(driver: int) -> None:
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     os.dup2(devnull, 2)
-    workers = multiprocessing.active_children()
-    for worker in workers:
-        worker.kill()  # an env worker left behind would print a BrokenPipeError traceback
-    for worker in workers:
-        worker.join(timeout=5.0)
+    # again until none are left: the main thread may be starting an env worker right now
+    for _ in range(10):
+        if not (workers := multiprocessing.active_children()):
+            break
+        for worker in workers:
+            worker.kill()  # an env worker left behind would print a BrokenPipeError traceback
+        for worker in workers:
+            worker.join(timeout=5.0)
     os._exit(1)
 
 

@@ -403,7 +403,8 @@ def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
     while any(_alive(pid) for pid in arms + workers) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not any(_alive(pid) for pid in arms + workers)
-    assert "BrokenPipeError" not in stderr.read_text()  # their env workers ended quietly with them
+    printed = stderr.read_text()
+    assert "BrokenPipeError" not in printed, printed[-6000:]  # their env workers ended quietly with them
 
 
 def test_early_stopped_cuts_each_state_where_a_collection_would():
