@@ -174,7 +174,7 @@ def shared_paths(seed: int, variant: str, config: ImproveConfig) -> list[str]:
         return ["demos.hdf5", f"seed{seed}/round0", f"seed{seed}/round1"]
     init = f"seed{seed}/round0/init"
     evals = ["eval.hdf5", "eval_in_sample.hdf5"] if config.in_sample_eval else ["eval.hdf5"]
-    return ["demos.hdf5", f"{init}/policy.pt", *(f"{init}/{e}" for e in evals)]
+    return ["demos.hdf5", pi0_path(seed), *(f"{init}/{e}" for e in evals)]
 
 
 def same_collection(config: ImproveConfig, other: ImproveConfig) -> bool:
@@ -189,16 +189,20 @@ def collected_by(config: ImproveConfig, seed: int, base: Path, name: str) -> Pat
     ``config`` would play again bit for bit (same seeds, same machine): Table I's unit's run
     ``base``, or another variant's of the same unit ``name`` (``selection_none`` and
     ``selection_random`` both collect without early stopping) whose π0 is Table I's, byte for byte."""
-    pi0 = f"seed{seed}/round0/init/policy.pt"
-    table1 = unit_config(config.task, seed, config.policy["denoiser"])
-    candidates = [(base, table1)] + [
-        (run, ImproveConfig.from_file(run / "config.json"))
-        for run in sorted(RUNS.glob(f"{name}_*"))
-        if (run / "config.json").exists() and (run / pi0).exists() and filecmp.cmp(run / pi0, base / pi0, shallow=False)
-    ]
-    for folder, other in candidates:
+    for folder in [base, *sorted(RUNS.glob(f"{name}_*"))]:
         played = folder / collection(seed)
-        if played.exists() and not parts_folder(played).exists() and same_collection(config, other):
+        if not played.exists() or parts_folder(played).exists():
+            continue
+        if folder == base:
+            other = unit_config(config.task, seed, config.policy["denoiser"])
+        elif (folder / "config.json").exists() and (folder / pi0_path(seed)).exists():
+            other = ImproveConfig.from_file(folder / "config.json")
+        else:
+            continue
+        # π0's bytes last: the one check that reads two whole checkpoints
+        if same_collection(config, other) and (
+            folder == base or filecmp.cmp(folder / pi0_path(seed), base / pi0_path(seed), shallow=False)
+        ):
             return folder
     return None
 
@@ -206,6 +210,11 @@ def collected_by(config: ImproveConfig, seed: int, base: Path, name: str) -> Pat
 def collection(seed: int) -> str:
     """Where a run keeps the SIME arm's round-0 collection of training seed ``seed``."""
     return f"seed{seed}/round0/sime/collect.hdf5"
+
+
+def pi0_path(seed: int) -> str:
+    """Where a run keeps π0 of training seed ``seed``."""
+    return f"seed{seed}/round0/init/policy.pt"
 
 
 def run_variant(
@@ -235,7 +244,7 @@ def run_variant(
         if source is not None:  # the same rollouts: replaying them would give these
             copy_missing(source, run, [collection(seed)], "")
     if pi0 is not None:
-        adopt_pi0(pi0, run / f"seed{seed}" / "round0" / "init" / "policy.pt", config, seed, variant)
+        adopt_pi0(pi0, run / pi0_path(seed), config, seed, variant)
     with wall_clock(run) as sessions:
         results = run_improve(config, run, parallel_arms=parallel_arms)
     unit = {"wall_s": sum(sessions), "finished": True, "results": results}
