@@ -95,6 +95,7 @@ from sime.diffusion.train import checkpoint_metadata
 from sime.loop import run_improve
 from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd
 from sime.protocol import merge
+from sime.results import COLLECTION, EVAL, EVAL_IN_SAMPLE, POLICY, policy_folder, round_folder
 from sime.storage import parts_folder
 
 HERE = Path(__file__).parent
@@ -166,15 +167,14 @@ def variant_config(task: str, seed: int, variant: str, denoiser: str = "mlp") ->
     return ImproveConfig(**merge(base, {**VARIANTS[variant][0], **arms}))
 
 
-def shared_paths(seed: int, variant: str, config: ImproveConfig) -> list[str]:
+def shared_paths(seed: int, variant: str, config: ImproveConfig) -> list[str | Path]:
     """What a variant takes over from its Table I unit."""
     if variant in TRAINING:
         return ["demos.hdf5"]
     if variant in ROUNDS:
-        return ["demos.hdf5", f"seed{seed}/round0", f"seed{seed}/round1"]
-    init = f"seed{seed}/round0/init"
-    evals = ["eval.hdf5", "eval_in_sample.hdf5"] if config.in_sample_eval else ["eval.hdf5"]
-    return ["demos.hdf5", pi0_path(seed), *(f"{init}/{e}" for e in evals)]
+        return ["demos.hdf5", round_folder(seed, 0), round_folder(seed, 1)]
+    evals = [EVAL, EVAL_IN_SAMPLE] if config.in_sample_eval else [EVAL]
+    return ["demos.hdf5", pi0_path(seed), *(policy_folder(seed, 0, "init") / e for e in evals)]
 
 
 def same_collection(config: ImproveConfig, other: ImproveConfig) -> bool:
@@ -207,14 +207,14 @@ def collected_by(config: ImproveConfig, seed: int, base: Path, name: str) -> Pat
     return None
 
 
-def collection(seed: int) -> str:
+def collection(seed: int) -> Path:
     """Where a run keeps the SIME arm's round-0 collection of training seed ``seed``."""
-    return f"seed{seed}/round0/sime/collect.hdf5"
+    return policy_folder(seed, 0, "sime") / COLLECTION
 
 
-def pi0_path(seed: int) -> str:
+def pi0_path(seed: int) -> Path:
     """Where a run keeps π0 of training seed ``seed``."""
-    return f"seed{seed}/round0/init/policy.pt"
+    return policy_folder(seed, 0, "init") / POLICY
 
 
 def run_variant(

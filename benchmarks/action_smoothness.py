@@ -26,6 +26,7 @@ from failure_modes import accumulate, indecisive_share
 
 from sime.config import ImproveConfig
 from sime.episodes import Episode
+from sime.results import COLLECTION, EVAL, policy_folder
 from sime.storage import read_hdf5
 
 HERE = Path(__file__).parent
@@ -43,8 +44,7 @@ def unit_record(run: Path) -> dict | None:
     """One finished unit's action change per episode set; None if it has not finished round 1."""
     config = ImproveConfig.from_file(run / "config.json")
     seed = config.seeds[0]
-    rounds = [run / f"seed{seed}" / f"round{r}" for r in (0, 1)]
-    if not all((rounds[1] / arm / "eval.hdf5").exists() for arm in config.arms):
+    if not all((run / policy_folder(seed, 1, arm) / EVAL).exists() for arm in config.arms):
         return None
     demos = read_hdf5(run / "demos.hdf5")
     record = {
@@ -52,17 +52,17 @@ def unit_record(run: Path) -> dict | None:
         "task": config.task,
         "exploration": config.to_dict()["exploration"],
         "demos": action_change(demos),
-        "pi0_eval": action_change(read_hdf5(rounds[0] / "init" / "eval.hdf5")),
+        "pi0_eval": action_change(read_hdf5(run / policy_folder(seed, 0, "init") / EVAL)),
     }
     for arm in config.arms:
-        collected = read_hdf5(rounds[0] / arm / "collect.hdf5")
+        collected = read_hdf5(run / policy_folder(seed, 0, arm) / COLLECTION)
         kept = config.selector(collected, demos)(collected)
         record[arm] = {
             "collected": action_change(collected),
             "kept": action_change(kept),
             "kept_episodes": len(kept),
             "kept_indecisive_gripper": indecisive_share(kept),
-            "pi1_eval": action_change(read_hdf5(rounds[1] / arm / "eval.hdf5")),
+            "pi1_eval": action_change(read_hdf5(run / policy_folder(seed, 1, arm) / EVAL)),
         }
     return record
 

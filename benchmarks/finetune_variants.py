@@ -62,6 +62,7 @@ from table1 import RUNS as TABLE1_RUNS
 from sime.config import ImproveConfig
 from sime.loop import run_improve
 from sime.metrics import bootstrap_means, interval, success_summary
+from sime.results import COLLECTION, EVAL, POLICY, policy_folder
 from sime.storage import read_hdf5
 
 HERE = Path(__file__).parent
@@ -95,12 +96,10 @@ def rerun_config(variant: str, task: str, seed: int, denoiser: str, demos: int |
     return dataclasses.replace(config, **VARIANTS[variant][0], in_sample_eval=False)
 
 
-def shared_paths(seed: int) -> list[str]:
+def shared_paths(seed: int) -> list[str | Path]:
     """What the rerun takes from the unit: the demos, π0 with its held-out evaluation, both collections."""
-    round0 = f"seed{seed}/round0"
-    return ["demos.hdf5", f"{round0}/init/policy.pt", f"{round0}/init/eval.hdf5"] + [
-        f"{round0}/{arm}/collect.hdf5" for arm in ("baseline", "sime")
-    ]
+    pi0 = policy_folder(seed, 0, "init")
+    return ["demos.hdf5", pi0 / POLICY, pi0 / EVAL] + [policy_folder(seed, 0, arm) / COLLECTION for arm in ("baseline", "sime")]
 
 
 def run_rerun(variant: str, task: str, seed: int, denoiser: str, demos: int | None, parallel_arms: bool) -> Path:
@@ -177,9 +176,10 @@ def table1_results(name: str, rerun: dict[str, Any]) -> dict[str, Any]:
     if unit.exists():
         return json.loads(unit.read_text())
     seed = next(iter(rerun["results"]["seeds"]))
-    folder = TABLE1_RUNS / name / f"seed{seed}"
+    folder = TABLE1_RUNS / name
     stores = {
-        arm: folder / ("round0/init" if arm == "pi0" else f"round1/{arm}") / "eval.hdf5" for arm in ("pi0", "baseline", "sime")
+        arm: folder / (policy_folder(seed, 0, "init") if arm == "pi0" else policy_folder(seed, 1, arm)) / EVAL
+        for arm in ("pi0", "baseline", "sime")
     }
     if not all(path.exists() for path in stores.values()):
         raise SystemExit(f"{unit} is missing and {folder} lacks a held-out evaluation: nothing to pair the rerun with")

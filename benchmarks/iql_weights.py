@@ -34,6 +34,7 @@ from failure_modes import indecisive_steps
 from sime import selection
 from sime.config import ImproveConfig
 from sime.episodes import Episode
+from sime.results import COLLECTION, policy_folder
 from sime.storage import read_hdf5
 from sime.value import fit_value, segment_weights
 
@@ -79,7 +80,7 @@ def run_record(run: Path, iql: dict) -> dict:
     config = dataclasses.replace(config, iql=dataclasses.replace(config.iql, **iql))
     seed = config.seeds[0]
     demos = read_hdf5(run / "demos.hdf5")
-    collected = read_hdf5(run / f"seed{seed}" / "round0" / "sime" / "collect.hdf5")
+    collected = read_hdf5(run / policy_folder(seed, 0, "sime") / COLLECTION)
     kept = selection.by_name(config.selection, config.threshold, collected)(collected)
     if not kept:
         raise SystemExit(f"{run}: the selection kept nothing, so there is nothing to weight")

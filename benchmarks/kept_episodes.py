@@ -26,6 +26,7 @@ from failure_modes import accumulate, close_commands
 
 from sime.config import ImproveConfig
 from sime.episodes import Episode
+from sime.results import COLLECTION, policy_folder
 from sime.storage import read_hdf5
 
 HERE = Path(__file__).parent
@@ -53,7 +54,7 @@ def run_record(run: Path) -> dict[str, Any]:
     demos = read_hdf5(run / "demos.hdf5")
     longest = max(len(d) for d in demos)
     record: dict[str, Any] = {"run": str(run), "demos": group_record(demos), "longest_demo": longest, "arms": {}}
-    for store in sorted(run.glob("seed*/round0/*/collect.hdf5")):
+    for store in sorted(run.glob(str(policy_folder("*", 0, "*") / COLLECTION))):
         collected = read_hdf5(store)
         kept = config.selector(collected, demos)(collected)
         long = [e for e in kept if len(e) > longest]

@@ -27,6 +27,7 @@ import torch
 from sime.config import ImproveConfig
 from sime.diffusion import DiffusionPolicy, WindowDataset, load_policy
 from sime.episodes import Episode
+from sime.results import COLLECTION, POLICY, policy_folder
 from sime.storage import read_hdf5
 
 OUT = Path(__file__).parent / "results" / "normalizer_shift"
@@ -90,12 +91,12 @@ def main() -> None:
     torch.set_num_threads(1)
     config = ImproveConfig.from_file(args.run / "config.json")
     demos = read_hdf5(args.run / "demos.hdf5")
-    pi0 = load_policy(args.run / f"seed{args.seed}/round0/init/policy.pt")
+    pi0 = load_policy(args.run / policy_folder(args.seed, 0, "init") / POLICY)
     demo_windows = windows(pi0, demos)
     demos_loss = mean_loss(pi0, demo_windows)
     arms = {}
     for arm in config.arms:
-        store = args.run / f"seed{args.seed}/round0/{arm}/collect.hdf5"
+        store = args.run / policy_folder(args.seed, 0, arm) / COLLECTION
         if not store.exists():
             print(f"skipping {arm}: {store} is not written yet")
             continue

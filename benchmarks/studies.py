@@ -18,11 +18,13 @@ copies the first result's rounds 0 and 1 whole and adds rounds 2 and 3.
 import argparse
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 from sime.config import ImproveConfig
 from sime.loop import run_improve
 from sime.report import comparison_table, result_table, write_report
+from sime.results import COLLECTION, EVAL, POLICY, policy_folder, round_folder
 
 HERE = Path(__file__).parent
 BASE = Path("runs/first_result_lift")
@@ -38,20 +40,21 @@ ABLATION = {
 ROUNDS = {"rounds3": {"rounds": 3, "seeds": [0]}}  # one seed: 2 extra rounds of both arms take ~50 min here
 
 
-def shared_paths(config: ImproveConfig, study: str) -> list[str]:
+def shared_paths(config: ImproveConfig, study: str) -> list[str | Path]:
     """What a study's run takes over from the base run: files or whole folders."""
-    paths = ["demos.hdf5"]
+    paths: list[str | Path] = ["demos.hdf5"]
     for seed in config.seeds:
         if study == "rounds":
-            paths += [f"seed{seed}/round0", f"seed{seed}/round1"]
+            paths += [round_folder(seed, 0), round_folder(seed, 1)]
             continue
-        paths += [f"seed{seed}/round0/init/policy.pt", f"seed{seed}/round0/init/eval.hdf5"]
+        pi0 = policy_folder(seed, 0, "init")
+        paths += [pi0 / POLICY, pi0 / EVAL]
         if study == "selection":
-            paths.append(f"seed{seed}/round0/sime/collect.hdf5")
+            paths.append(policy_folder(seed, 0, "sime") / COLLECTION)
     return paths
 
 
-def copy_missing(base: Path, run: Path, paths: list[str], hint: str) -> None:
+def copy_missing(base: Path, run: Path, paths: Sequence[str | Path], hint: str) -> None:
     """Copy what a variant run shares with ``base`` (files or folders), unless it has them already."""
     for name in paths:
         source, target = base / name, run / name

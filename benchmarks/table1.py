@@ -51,6 +51,7 @@ from sime.envs.experts import MetaWorldWallExpert
 from sime.loop import ImproveRun, evaluated, run_improve
 from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd, units_for_power
 from sime.protocol import paper_config
+from sime.results import POLICY, policy_folder
 
 HERE = Path(__file__).parent
 OUT = HERE / "results" / "table1"
@@ -183,7 +184,7 @@ def run_demos_only(task: str, seed: int, denoiser: str, demos: int | None = None
     written, or the run folder where the unit has not finished yet."""
     name = unit_name(task, seed, denoiser, demos)
     config, out, run = unit_config(task, seed, denoiser, demos), OUT / "units" / f"{name}.json", RUNS / name
-    if not out.exists() and trained_steps(run / f"seed{seed}/round0/init/policy.pt") < config.iterations(0):
+    if not out.exists() and trained_steps(run / policy_folder(seed, 0, "init") / POLICY) < config.iterations(0):
         raise SystemExit(f"pi0 of {name} has not finished training: run the unit first (same command without --demos-only)")
     with wall_clock(run, "demos_only_wall_s") as sessions:
         evaluation = ImproveRun(config, run).demos_only(seed)
@@ -197,7 +198,7 @@ def run_demos_only(task: str, seed: int, denoiser: str, demos: int | None = None
 
 def control_finished(run: Path, seed: int, config: ImproveConfig) -> bool:
     """Whether the retraining control of ``run`` has written all its evaluation episodes."""
-    return evaluated(run / f"seed{seed}/round1/demos_only", config)
+    return evaluated(run / policy_folder(seed, 1, "demos_only"), config)
 
 
 def denoiser_of(config: dict[str, Any]) -> str:

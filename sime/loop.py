@@ -36,7 +36,18 @@ from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset
 from sime.diffusion.train import camera_metadata, trained_steps
 from sime.episodes import Episode
 from sime.metrics import success_summary
-from sime.results import Evaluation, Results, SeedResult, SummaryRow, policy_entry
+from sime.results import (
+    COLLECTION,
+    EVAL,
+    EVAL_IN_SAMPLE,
+    POLICY,
+    Evaluation,
+    Results,
+    SeedResult,
+    SummaryRow,
+    policy_entry,
+    policy_folder,
+)
 from sime.rollout import Backend, Exploration, collect, early_stopped, make_vector_env, state_seeds, worker_start_method
 from sime.selection import cannot_be_selected
 from sime.storage import EpisodeStore, count_episodes, parts_folder, read_env_args, read_hdf5, write_hdf5
@@ -135,7 +146,7 @@ class ImproveRun:
     ) -> Path:
         """Train (or resume, or reuse) the policy of (seed, round, arm) on ``demos`` ∪ ``selected``,
         from ``init``'s weights where the config fine-tunes."""
-        path = self.out / f"seed{seed}" / f"round{round_}" / arm / "policy.pt"
+        path = self.out / policy_folder(seed, round_, arm) / POLICY
         iterations = self.config.iterations(round_)
         if trained_steps(path) >= iterations:
             return path
@@ -250,7 +261,7 @@ class ImproveRun:
         current, selected = pi0, []
         for r in range(cfg.rounds):
             meta = {"round": r, "arm": arm, "training_seed": seed}
-            name = Path(f"seed{seed}/round{r}/{arm}/collect.hdf5")
+            name = policy_folder(seed, r, arm) / COLLECTION
             collected = self._replayed(seed, r, name, exploration, meta, stop) or self.rollouts(
                 current, name, cfg.collect_states, cfg.collect_attempts, exploration, collection_seed(r), meta, stop
             )
@@ -308,7 +319,7 @@ class ImproveRun:
 
     def _arm_played(self, seed: int, arm: str) -> bool:
         """Whether ``arm`` of ``seed`` wrote its last files: the last round's evaluations, all episodes in."""
-        return evaluated(self.out / f"seed{seed}/round{self.config.rounds}/{arm}", self.config)
+        return evaluated(self.out / policy_folder(seed, self.config.rounds, arm), self.config)
 
     def _replayed(
         self, seed: int, round_: int, name: Path, exploration: Exploration, meta: dict, stop: Callable | None
@@ -318,7 +329,7 @@ class ImproveRun:
         episodes, cut as early stopping would cut them, instead of playing them again; None
         where the two differ, or where the collection was played or begun (a run resumed from older code)."""
         cfg = self.config
-        source = self.out / f"seed{seed}/round0/init/eval_in_sample.hdf5"
+        source = self.out / policy_folder(seed, 0, "init") / EVAL_IN_SAMPLE
         same = round_ == 0 and cfg.in_sample_eval and exploration.kind == "none" and cfg.collect_attempts == cfg.eval_attempts
         target = self.out / name
         if not same or target.exists() or parts_folder(target).exists() or not source.exists():
@@ -335,16 +346,14 @@ class ImproveRun:
     def _evaluate(self, policy_path: Path, seed: int, round_: int, arm: str) -> Evaluation:
         """Held-out success; with ``in_sample_eval`` also success on round 0's collection states."""
         cfg = self.config
-        folder = Path(f"seed{seed}/round{round_}/{arm}")
+        folder = policy_folder(seed, round_, arm)
         meta = {"round": round_, "arm": arm, "training_seed": seed, "evaluation": True}
-        episodes = self.rollouts(
-            policy_path, folder / "eval.hdf5", cfg.eval_states, cfg.eval_attempts, Exploration(), EVAL_SEED, meta
-        )
+        episodes = self.rollouts(policy_path, folder / EVAL, cfg.eval_states, cfg.eval_attempts, Exploration(), EVAL_SEED, meta)
         summary = success_summary(episodes)
         if cfg.in_sample_eval:
             in_sample = self.rollouts(
                 policy_path,
-                folder / "eval_in_sample.hdf5",
+                folder / EVAL_IN_SAMPLE,
                 cfg.collect_states,
                 cfg.eval_attempts,
                 Exploration(),

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sime.results import Results, policy_entry
+from sime.results import COLLECTION, POLICY, Results, policy_entry, policy_folder
 from sime.storage import count_episodes, read_hdf5
 
 COLORS = {"baseline": "tab:blue", "sime": "tab:orange"}
@@ -179,7 +179,7 @@ def trajectory_figure(run: Path, results: Results):
     arms = _arms(results)
     fig, axes = plt.subplots(1, len(arms), figsize=(4 * len(arms), 3.8), sharex=True, sharey=True, squeeze=False)
     for ax, arm in zip(axes[0], arms):
-        path = run / f"seed{seed}" / "round0" / arm / "collect.hdf5"
+        path = run / policy_folder(seed, 0, arm) / COLLECTION
         if not path.exists():
             plt.close(fig)
             return None
@@ -246,7 +246,7 @@ def run_status(run: str | Path) -> str:
     ]
 
     def policy(folder: Path, round_: int) -> str:
-        return f"policy {trained_steps(folder / 'policy.pt')}/{cfg.iterations(round_)} steps"
+        return f"policy {trained_steps(folder / POLICY)}/{cfg.iterations(round_)} steps"
 
     def episodes(folder: Path, name: str, total: int) -> str:
         return f"{name} {count_episodes(folder / f'{name}.hdf5')}/{total}"
@@ -254,12 +254,12 @@ def run_status(run: str | Path) -> str:
     for seed in cfg.seeds:
         for r in range(cfg.rounds + 1):
             for arm in ["init"] if r == 0 else cfg.arms:
-                folder = run / f"seed{seed}" / f"round{r}" / arm
+                folder = run / policy_folder(seed, r, arm)
                 evaluations = [episodes(folder, name, n) for name, n in cfg.evaluation_stores().items()]
                 lines.append(f"  seed {seed} round {r} {arm:<8} " + ", ".join([policy(folder, r), *evaluations]))
             if r < cfg.rounds:
                 for arm in cfg.arms:
-                    folder = run / f"seed{seed}" / f"round{r}" / arm
+                    folder = run / policy_folder(seed, r, arm)
                     lines.append(
                         f"  seed {seed} round {r} {arm:<8} "
                         + episodes(folder, "collect", cfg.collect_states * cfg.collect_attempts)

@@ -5,7 +5,8 @@ round r ≥ 1 holds each arm's π_r, trained on the demonstrations ∪ what was 
 the collections of rounds 0..r−1. A collection is numbered by the policy that made it:
 ``seed<s>/round<r>/<arm>/collect.hdf5`` was collected by π_r (π0 for r = 0) with the arm's
 exploration, and it is reported as ``collected`` in round r + 1, beside the policy it
-trained. Every policy's checkpoint and evaluations live in ``seed<s>/round<r>/<arm>/``.
+trained. Every policy's checkpoint and evaluations live in ``seed<s>/round<r>/<arm>/``
+(:func:`policy_folder`; code names these paths through it and the file names below).
 
     results["seeds"]["0"]["rounds"][0]["init"]["eval"]["success_rate"]       # π0, held out
     results["seeds"]["0"]["rounds"][1]["sime"]["collected"]["success_rate"]  # π0's SIME rollouts
@@ -14,7 +15,24 @@ trained. Every policy's checkpoint and evaluations live in ``seed<s>/round<r>/<a
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, TypedDict
+
+# The files of a policy's folder (:func:`policy_folder`).
+POLICY = "policy.pt"
+COLLECTION = "collect.hdf5"  # what this policy collected, for the next round
+EVAL = "eval.hdf5"  # held out
+EVAL_IN_SAMPLE = "eval_in_sample.hdf5"  # on round 0's collection states
+
+
+def round_folder(seed: int | str, round_: int) -> Path:
+    """The folder of round ``round_`` of training seed ``seed`` in a run folder, relative to it."""
+    return Path(f"seed{seed}", f"round{round_}")
+
+
+def policy_folder(seed: int | str, round_: int, arm: str) -> Path:
+    """The folder of π_round of ``arm`` (``"init"`` for round 0) in a run folder, relative to it."""
+    return round_folder(seed, round_) / arm
 
 
 class Outcome(TypedDict):
