@@ -237,7 +237,7 @@ def run_variant(
     if rebuilt:
         # a new checkout keeps committed results but not runs/: rebuild what the unit shared,
         # which the same seeds make the same on the same machine (checked below)
-        print(f"{base} lacks {shared}: the variant rebuilds them (demos, pi0 and its evaluations)")
+        print(f"{base} lacks {', '.join(map(str, shared))}: the variant rebuilds them (demos, pi0 and its evaluations)")
     else:
         copy_missing(base, run, shared, f"run {command} first")
         source = collected_by(config, seed, base, name)
