@@ -36,6 +36,11 @@ reuses from the unit's run folder:
 
     OMP_NUM_THREADS=2 python benchmarks/ablations.py Can selection_sr_iql --seed 1 --denoiser unet
 
+``--demos`` varies a unit of Table I's headroom rows, run on fewer demos than the protocol's
+(row ``Lift-5demos-unet``; also outside the averages):
+
+    OMP_NUM_THREADS=2 python benchmarks/ablations.py Lift selection_sr_iql --seed 2 --denoiser unet --demos 5
+
 Cost on 2 cores with the MLP denoiser: a selection or ablation variant is one collection,
 one 60k-step training and two evaluations (about 50 min for pick-place-wall); ``rounds5``
 is four more rounds of both arms (about 80 min a round, 5.5 h per seed); ``train120k`` is a
@@ -156,13 +161,13 @@ SAME_AS_TABLE1 = ("selection_sr", "ablation_sime")
 AFTER_COLLECTION = ("selection", "max_selected", "draw_seed", "retrain_offset", "intra", "iql", "beta", "arms")
 
 
-def variant_config(task: str, seed: int, variant: str, denoiser: str = "mlp") -> ImproveConfig:
-    """The config of ``variant`` of the Table I unit (task, seed, denoiser)."""
+def variant_config(task: str, seed: int, variant: str, denoiser: str = "mlp", demos: int | None = None) -> ImproveConfig:
+    """The config of ``variant`` of the Table I unit (task, seed, denoiser, demos)."""
     if variant not in VARIANTS:
         raise SystemExit(f"unknown variant {variant!r}; expected one of {sorted(VARIANTS)}")
     if variant in TRAINING and denoiser != "mlp":
         raise SystemExit(f"{variant} changes the training of an MLP unit; Table I's {denoiser} row is its own unit")
-    base = unit_config(task, seed, denoiser).to_dict()
+    base = unit_config(task, seed, denoiser, demos).to_dict()
     arms = {} if variant in BOTH_ARMS else {"arms": ["sime"]}
     return ImproveConfig(**merge(base, {**VARIANTS[variant][0], **arms}))
 
@@ -194,7 +199,7 @@ def collected_by(config: ImproveConfig, seed: int, base: Path, name: str) -> Pat
         if not played.exists() or parts_folder(played).exists():
             continue
         if folder == base:
-            other = unit_config(config.task, seed, config.policy["denoiser"])
+            other = unit_config(config.task, seed, config.policy["denoiser"], config.demos)
         elif (folder / "config.json").exists() and (folder / pi0_path(seed)).exists():
             other = ImproveConfig.from_file(folder / "config.json")
         else:
@@ -218,18 +223,24 @@ def pi0_path(seed: int) -> Path:
 
 
 def run_variant(
-    task: str, seed: int, variant: str, parallel_arms: bool = False, pi0: Path | None = None, denoiser: str = "mlp"
+    task: str,
+    seed: int,
+    variant: str,
+    parallel_arms: bool = False,
+    pi0: Path | None = None,
+    denoiser: str = "mlp",
+    demos: int | None = None,
 ) -> Path:
-    """Run (or resume) ``variant`` of the Table I unit (task, seed, denoiser) and write its results."""
-    command = f"benchmarks/table1.py {task} --seed {seed} --denoiser {denoiser}"
+    """Run (or resume) ``variant`` of the Table I unit (task, seed, denoiser, demos) and write its results."""
+    command = f"benchmarks/table1.py {task} --seed {seed} --denoiser {denoiser}" + (f" --demos {demos}" if demos else "")
     if variant in SAME_AS_TABLE1:
         raise SystemExit(f"{variant} is Table I's SIME arm: run {command}")
-    name = unit_name(task, seed, denoiser)
+    name = unit_name(task, seed, denoiser, demos)
     table1_unit = TABLE1 / "units" / f"{name}.json"
     if not table1_unit.exists():
         raise SystemExit(f"{table1_unit} is missing: run {command} first")
     base, run = TABLE1_RUNS / name, RUNS / f"{name}_{variant}"
-    config = variant_config(task, seed, variant, denoiser)
+    config = variant_config(task, seed, variant, denoiser, demos)
     shared = shared_paths(seed, variant, config)
     rebuilt = not all((base / p).exists() for p in shared)
     if variant == RERUN and not rebuilt:
@@ -257,7 +268,7 @@ def run_variant(
             copy_missing(run, base, shared, f"{run} lost what it rebuilt")
         else:
             print(f"warning: the rebuilt pi0's evaluations differ from {table1_unit}: pairing with Table I is off")
-    return write_unit(row_name(task, denoiser), seed, variant, unit)
+    return write_unit(row_name(task, denoiser, demos), seed, variant, unit)
 
 
 def adopt_pi0(source: Path, target: Path, config: ImproveConfig, seed: int, variant: str) -> None:
@@ -283,18 +294,18 @@ def same_pi0(results: dict[str, Any], table1: dict[str, Any]) -> bool:
     return all(a["per_state_successes"] == b["per_state_successes"] for a, b in pairs)
 
 
-def save_progress(task: str, seed: int, variant: str, denoiser: str = "mlp") -> Path:
+def save_progress(task: str, seed: int, variant: str, denoiser: str = "mlp", demos: int | None = None) -> Path:
     """Store the rounds an unfinished rounds variant has done (its run folder's results.json,
     rewritten after every round), so that a variant longer than a session can be committed
     round by round; the finished run overwrites it."""
     if variant not in ROUNDS:
         raise SystemExit(f"--save-progress is for the rounds variants {sorted(ROUNDS)}, not {variant!r}")
-    saved = RUNS / f"{unit_name(task, seed, denoiser)}_{variant}" / "results.json"
+    saved = RUNS / f"{unit_name(task, seed, denoiser, demos)}_{variant}" / "results.json"
     if not saved.exists():
         raise SystemExit(f"{saved} does not exist yet: the run has not finished a round")
     results = json.loads(saved.read_text())
     unit = {"wall_s": None, "finished": "summary" in results, "results": results}
-    return write_unit(row_name(task, denoiser), seed, variant, unit)
+    return write_unit(row_name(task, denoiser, demos), seed, variant, unit)
 
 
 def write_unit(row: str, seed: int, variant: str, unit: dict[str, Any]) -> Path:
@@ -724,15 +735,19 @@ if __name__ == "__main__":
     parser.add_argument("--report", action="store_true")
     parser.add_argument("--parallel-arms", action="store_true", help="after pi0, one process per arm (2 cores)")
     parser.add_argument("--denoiser", choices=sorted(DENOISERS), default="mlp", help="vary the Table I unit with this denoiser")
+    parser.add_argument("--demos", type=int, help="vary the Table I unit on this many demos (default: the protocol's count)")
     parser.add_argument(
         "--pi0", type=Path, help="training variants: start from this trained pi0 (it must have had the unit's demos)"
     )
     parser.add_argument("--save-progress", action="store_true", help="store an unfinished rounds variant's finished rounds")
     args = parser.parse_args()
     if args.task and args.variant and args.save_progress:
-        print(f"wrote {save_progress(args.task, args.seed, args.variant, args.denoiser)}", flush=True)
+        print(f"wrote {save_progress(args.task, args.seed, args.variant, args.denoiser, args.demos)}", flush=True)
     elif args.task and args.variant:
-        print(f"wrote {run_variant(args.task, args.seed, args.variant, args.parallel_arms, args.pi0, args.denoiser)}", flush=True)
+        print(
+            f"wrote {run_variant(args.task, args.seed, args.variant, args.parallel_arms, args.pi0, args.denoiser, args.demos)}",
+            flush=True,
+        )
     elif not args.report:
         parser.error("give a task and a variant, or --report")
     report()
