@@ -85,6 +85,7 @@ from table1 import (
     row_of,
     signed,
     success_per_state,
+    unit_command,
     unit_config,
     unit_name,
     unit_rounds,
@@ -232,7 +233,7 @@ def run_variant(
     demos: int | None = None,
 ) -> Path:
     """Run (or resume) ``variant`` of the Table I unit (task, seed, denoiser, demos) and write its results."""
-    command = f"benchmarks/table1.py {task} --seed {seed} --denoiser {denoiser}" + (f" --demos {demos}" if demos else "")
+    command = unit_command(task, seed, denoiser, demos)
     if variant in SAME_AS_TABLE1:
         raise SystemExit(f"{variant} is Table I's SIME arm: run {command}")
     name = unit_name(task, seed, denoiser, demos)

@@ -55,7 +55,17 @@ from typing import Any
 
 import numpy as np
 from studies import copy_missing
-from table1 import DENOISERS, HARD_BELOW, per_state, signed, success_per_state, unit_config, unit_name, wall_clock
+from table1 import (
+    DENOISERS,
+    HARD_BELOW,
+    per_state,
+    signed,
+    success_per_state,
+    unit_command,
+    unit_config,
+    unit_name,
+    wall_clock,
+)
 from table1 import OUT as TABLE1
 from table1 import RUNS as TABLE1_RUNS
 
@@ -106,7 +116,7 @@ def run_rerun(variant: str, task: str, seed: int, denoiser: str, demos: int | No
     """Run (or resume) the variant's rerun of one unit; write its results when it finishes."""
     name = unit_name(task, seed, denoiser, demos)
     config, run = rerun_config(variant, task, seed, denoiser, demos), RUNS / variant / name
-    command = f"benchmarks/table1.py {task} --seed {seed} --denoiser {denoiser}" + (f" --demos {demos}" if demos else "")
+    command = unit_command(task, seed, denoiser, demos)
     copy_missing(TABLE1_RUNS / name, run, shared_paths(seed), f"run {command} until both arms have collected")
     with wall_clock(run) as sessions:
         results = run_improve(config, run, parallel_arms=parallel_arms)

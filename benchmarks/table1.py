@@ -151,6 +151,11 @@ def unit_name(task: str, seed: int, denoiser: str = "mlp", demos: int | None = N
     return f"{row_name(task, denoiser, demos)}_seed{seed}"
 
 
+def unit_command(task: str, seed: int, denoiser: str = "mlp", demos: int | None = None) -> str:
+    """The command that runs (or resumes) the unit, for messages that tell a user to run it."""
+    return f"benchmarks/table1.py {task} --seed {seed} --denoiser {denoiser}" + (f" --demos {demos}" if demos else "")
+
+
 @contextmanager
 def wall_clock(run: Path, name: str = "wall_s") -> Iterator[list[float]]:
     """Append this session's wall time to ``run/<name>.json`` (one entry per session) and yield
