@@ -8,7 +8,9 @@ episodes go to an :class:`~sime.storage.EpisodeStore` as they end, so a killed c
 resumes where it stopped, and reproducibly: an episode depends only on its (state, attempt),
 never on the worker or batch row that played it, because every row's noise is seeded from
 (seed, state, attempt) (:mod:`sime.rng`); a resumed run's episodes equal an uninterrupted
-run's bit for bit.
+run's bit for bit. That holds where the env's ``reset(seed=s)`` is a function of ``s`` alone:
+true of the Meta-World envs, not of robosuite Lift, whose unseeded workers each build their
+own cube size (README, known gap).
 """
 
 from __future__ import annotations
