@@ -47,14 +47,29 @@ def test_robosuite_restore_is_exact_in_the_same_and_in_a_fresh_instance():
     restored = flat(env.reset_to(state)[0], env.obs_keys)
     assert np.array_equal(restored, first)
     assert np.abs(rollout(env, actions) - reference).max() <= 1e-6
-    fresh = RobomimicEnv("Lift", seed=99)
+    fresh = RobomimicEnv("Lift", seed=99, model_seed=99)  # another cube: restoring rebuilds the model
     fresh.reset(seed=5)
+    assert fresh.get_state()["model"] != state["model"]
     assert np.array_equal(flat(fresh.reset_to(state)[0], fresh.obs_keys), first)
     divergence = np.abs(rollout(fresh, actions) - reference).max()
     print(f"fresh-instance divergence over 50 steps: {divergence:.3g}")
     assert divergence <= 1e-6
     with pytest.raises(ValueError, match="'states'"):
         env.reset_to({"model": state["model"]})
+
+
+@pytest.mark.parametrize("task", ["Lift", "Transport"])
+def test_robosuite_instances_reset_with_one_seed_start_alike(task):
+    """Lift's cube and Transport's payload are drawn when the model is built: every instance
+    must draw them alike, or a state's attempts on different workers start apart."""
+    first, second = RobomimicEnv(task), RobomimicEnv(task)
+    a, b = first.reset(seed=3)[0], second.reset(seed=3)[0]
+    assert first.get_state()["model"] == second.get_state()["model"]
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    other = RobomimicEnv(task, model_seed=1)
+    assert other.get_state()["model"] != first.get_state()["model"]
+    for env in (first, second, other):
+        env.close()
 
 
 def test_robosuite_reset_seed_repeats_and_wrapper_restores():

@@ -77,6 +77,10 @@ class RobomimicEnv(gym.Env):
             gripper command hovers near 0 and flips sign (``benchmarks/failure_modes.py``);
             rollouts still record the policy's own commands.
         seed: seeds robosuite's generator (placements and initial joint noise).
+        model_seed: seeds what robosuite draws when it builds the model (Lift's cube size,
+            Transport's payload size). Fixed by default, so that every instance builds the
+            same model and ``reset(seed=s)`` is a function of ``s`` in every process; None
+            draws it anew in each instance (robosuite's default).
         suite_kwargs: passed to ``robosuite.make`` (e.g. ``control_freq``).
 
     Example:
@@ -93,6 +97,7 @@ class RobomimicEnv(gym.Env):
         terminate_on_success: bool = False,
         obs_keys: Sequence[str] | None = None,
         seed: int | None = None,
+        model_seed: int | None = 0,
         cameras: Sequence[str] = (),
         image_size: int = 84,
         gripper_hysteresis: float = 0.0,
@@ -132,12 +137,15 @@ class RobomimicEnv(gym.Env):
             control_freq=20,
             ignore_done=True,
             hard_reset=False,
-            seed=seed,
+            # An unseeded build draws Lift's cube anew in each process, so that one reset
+            # seed gave each rollout worker another state (first observations up to 1.4e-3 apart).
+            seed=model_seed,
             **dict(self.spec_.extra_kwargs),
         )
         kwargs.update(suite_kwargs)
         self.env_kwargs = {k: v for k, v in kwargs.items() if k != "env_name"}
         self.suite = robosuite.make(**kwargs)
+        self._reseed(seed)
         # Compile the model once from its own XML, as any instance restoring our states will:
         # the XML rounds floats, and only then do a restore and the original simulate alike.
         self._model_xml = self.suite.sim.model.get_xml()
@@ -157,8 +165,7 @@ class RobomimicEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         if seed is not None:
-            # in place: the placement samplers hold a reference to this same generator
-            self.suite.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+            self._reseed(seed)
         self.suite.reset()
         return self._fresh_observation(), self._info()
 
@@ -203,6 +210,10 @@ class RobomimicEnv(gym.Env):
         return self._fresh_observation(), self._info()
 
     # --- helpers ---------------------------------------------------------------------------
+    def _reseed(self, seed: int | None) -> None:
+        # In place: the placement samplers hold a reference to this same generator.
+        self.suite.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+
     def _find_gripper_dims(self) -> np.ndarray:
         """Where the grippers' commands sit in the action: each robot's slice of the action,
         in robot order, split by its composite controller into arm and gripper parts."""
