@@ -8,9 +8,9 @@ episodes go to an :class:`~sime.storage.EpisodeStore` as they end, so a killed c
 resumes where it stopped, and reproducibly: an episode depends only on its (state, attempt),
 never on the worker or batch row that played it, because every row's noise is seeded from
 (seed, state, attempt) (:mod:`sime.rng`); a resumed run's episodes equal an uninterrupted
-run's bit for bit. That holds where the env's ``reset(seed=s)`` is a function of ``s`` alone:
-true of the Meta-World envs, not of robosuite Lift, whose unseeded workers each build their
-own cube size (README, known gap).
+run's bit for bit. That needs the env's ``reset(seed=s)`` to be a function of ``s`` alone in
+every process; a state whose attempts start from different observations raises
+:class:`~sime.wrappers.NonRepeatableResetError`.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from sime.episodes import Episode
 from sime.exploration import ExplorationSampler
 from sime.rng import Generator, RowGenerators, episode_seed
 from sime.storage import EpisodeStore
-from sime.wrappers import MultiAttemptWrapper
+from sime.wrappers import MultiAttemptWrapper, NonRepeatableResetError
 
 EnvFactory = Callable[[], gym.Env]
 ExplorationKind = Literal["none", "modal", "action", "ddim"]
@@ -238,8 +238,10 @@ class _BatchRunner:
         self.outcomes: dict[int, dict[int, bool]] = {}  # per state: attempt -> success, stored or finished
         self.held: dict[int, dict[int, Episode]] = {}  # finished, waiting for the attempts before them
         self.stopped: set[int] = set()  # states early stopping has ended
+        self.first_obs: dict[int, dict[str, np.ndarray]] = {}  # per state: the first observation any attempt saw
         for ep in previous:
             self.outcomes.setdefault(ep.initial_state_id, {})[ep.attempt] = ep.success
+            self.first_obs.setdefault(ep.initial_state_id, {k: v[0] for k, v in ep.observations.items()})
         self.skipped = 0
         self.busy_row_steps = self.row_steps = 0
         self.policy_seconds = self.env_seconds = 0.0
@@ -348,7 +350,23 @@ class _BatchRunner:
         for i in np.flatnonzero(mask):
             if self.job[i] is not None and infos["attempt"][i] != self.job[i][1]:
                 raise RuntimeError(f"worker {i} is at attempt {infos['attempt'][i]}, expected {self.job[i][1]}")
+            if self.job[i] is not None:
+                self._check_same_state(self.job[i], _slot(obs, int(i)))
         return obs
+
+    def _check_same_state(self, job: tuple[int, int], first: dict[str, np.ndarray]) -> None:
+        # Each worker checks its own restores (MultiAttemptWrapper); only here do the
+        # attempts of one state meet across workers, and across a resumed run's processes.
+        state, attempt = job
+        recorded = self.first_obs.setdefault(state, first)
+        gap = max(float(np.max(np.abs(recorded[k].astype(np.float64) - first[k]), initial=0.0)) for k in first)
+        if gap > 0:
+            raise NonRepeatableResetError(
+                f"attempt {attempt} of initial state {state} (reset seed {self.seeds[state]}) starts from another "
+                f"observation than an earlier attempt of it, up to {gap:.3g} apart: its attempts ran in other "
+                "processes, so the env's reset(seed=...) depends on more than the seed there (e.g. a model "
+                "drawn unseeded at construction). Seed what the env draws when it is built."
+            )
 
     @staticmethod
     def _merge(obs, fresh, mask):

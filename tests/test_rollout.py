@@ -25,6 +25,7 @@ from sime.metrics import success_summary  # noqa: E402
 from sime.report import comparison_table, write_report  # noqa: E402
 from sime.rollout import Exploration, collect, exploring  # noqa: E402
 from sime.storage import EpisodeStore, read_env_args, read_hdf5  # noqa: E402
+from sime.wrappers import NonRepeatableResetError  # noqa: E402
 
 ENV = partial(make_env, "reach-v3", max_episode_steps=24)
 
@@ -126,6 +127,24 @@ def test_attempts_spread_over_workers_equal_attempts_played_in_turn(policy):
         assert np.array_equal(a.observations["obs"][0], b.observations["obs"][0])
         np.testing.assert_allclose(a.actions, b.actions, atol=1e-5)  # batch rows round alike to ~1e-6
     assert 0 <= timing["idle_row_share"] < 1
+
+
+def _reach_with_an_unseeded_hand():
+    """reach-v3 whose hand starts where a draw at construction puts it, as an unseeded
+    robosuite build drew Lift's cube: each instance repeats its own states, not another's."""
+    env = ENV()
+    mw = env.unwrapped._mw
+    mw.hand_init_pos = mw.hand_init_pos + np.random.default_rng().uniform(-0.01, 0.01, 3)
+    return env
+
+
+def test_a_state_whose_attempts_start_apart_on_two_workers_is_refused(policy, tmp_path):
+    with pytest.raises(NonRepeatableResetError, match=r"attempt 1 of initial state 0 \(reset seed \d+\)"):
+        collect(policy, _reach_with_an_unseeded_hand, 2, 2, num_envs=2, asynchronous=False, progress=False)
+    store = EpisodeStore(tmp_path / "eps.hdf5")
+    collect(policy, ENV, 1, 2, store=store, num_envs=1, asynchronous=False, progress=False)
+    with pytest.raises(NonRepeatableResetError):  # a resumed run meets the stored attempts' first observation
+        collect(policy, _reach_with_an_unseeded_hand, 1, 3, store=store, num_envs=1, asynchronous=False, progress=False)
 
 
 def test_early_stop_needs_inter_demo_selection():
