@@ -192,8 +192,8 @@ def same_collection(config: ImproveConfig, other: ImproveConfig) -> bool:
 
 def collected_by(config: ImproveConfig, seed: int, base: Path, name: str) -> Path | None:
     """The run folder holding a finished SIME round-0 collection (``collection(seed)``) that
-    ``config`` would play again (same seeds, same machine: bit for bit on Meta-World, not on
-    Lift, whose unseeded workers each draw their own cube, README's known gap): Table I's unit's run
+    ``config`` would play again (same seeds, same machine: bit for bit, except a Lift collection
+    played before its model build was seeded, README): Table I's unit's run
     ``base``, or another variant's of the same unit ``name`` (``selection_none`` and
     ``selection_random`` both collect without early stopping) whose π0 is Table I's, byte for byte."""
     for folder in [base, *sorted(RUNS.glob(f"{name}_*"))]:
