@@ -138,7 +138,7 @@ class RobomimicEnv(gym.Env):
             ignore_done=True,
             hard_reset=False,
             # An unseeded build draws Lift's cube anew in each process, so that one reset
-            # seed gave each rollout worker another state (first observations up to 1.4e-3 apart).
+            # seed gave each rollout worker another state (first observations up to ~1e-3 apart).
             seed=model_seed,
             **dict(self.spec_.extra_kwargs),
         )
