@@ -3,7 +3,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from strategies import episodes
 
@@ -36,6 +36,7 @@ def test_windows_pad_edges_and_mask_the_padding():
 @settings(max_examples=40, deadline=None)
 @given(eps=st.lists(episodes(), min_size=2, max_size=6), split=st.integers(1, 5), share=st.floats(0.01, 0.99))
 def test_a_share_draw_gives_the_group_its_share_and_is_uniform_within_each_part(eps, split, share):
+    assume(any((ep.step_weights() > 0).any() for ep in eps))  # else WindowDataset refuses, as it should
     data = WindowDataset(eps, n_obs_steps=1, horizon=2)
     group = range(min(split, len(eps) - 1))
     kept = [int((ep.step_weights() > 0).sum()) for ep in eps]
