@@ -20,12 +20,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from ablations import pi0_path
 
 from sime.config import ImproveConfig
 from sime.diffusion.train import load_policy
 from sime.envs import rollout_env_factory
 from sime.loop import collection_seed
-from sime.results import POLICY, policy_folder
 from sime.rollout import collect
 
 OUT = Path(__file__).parent / "results" / "replay"
@@ -48,7 +48,7 @@ def main() -> None:
     parser.add_argument("--attempts", type=int, default=2, help="attempts per state (spread over the workers)")
     args = parser.parse_args()
     cfg = ImproveConfig.from_file(args.run / "config.json")
-    policy_path = args.run / policy_folder(args.seed, 0, "init") / POLICY
+    policy_path = args.run / pi0_path(args.seed)
     if not policy_path.exists():
         raise SystemExit(f"{args.run} has no π0 at {policy_path}")
     policy = load_policy(policy_path)

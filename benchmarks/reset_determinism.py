@@ -24,14 +24,9 @@ import numpy as np
 
 from sime.envs import all_tasks, make_env
 from sime.envs.robomimic import TASKS as ROBOMIMIC_TASKS
+from sime.wrappers import max_abs_difference
 
 OUT = Path(__file__).parent / "results" / "reset_determinism"
-
-
-def flat(obs) -> np.ndarray:
-    if isinstance(obs, dict):
-        return np.concatenate([np.ravel(obs[k]).astype(np.float64) for k in sorted(obs)])
-    return np.ravel(obs).astype(np.float64)
 
 
 def model_xml(env) -> str | None:
@@ -42,8 +37,8 @@ def model_xml(env) -> str | None:
 def compare(task: str, seeds: list[int], instances: int, **kwargs) -> dict:
     """``instances`` fresh instances of ``task``, reset with each seed: how far apart they start."""
     envs = [make_env(task, **kwargs) for _ in range(instances)]
-    firsts = np.array([[flat(env.reset(seed=s)[0]) for s in seeds] for env in envs])  # (instance, seed, obs)
-    gaps = np.abs(firsts - firsts[0]).max(axis=(0, 2))
+    firsts = [[env.reset(seed=s)[0] for s in seeds] for env in envs]
+    gaps = np.array([max(max_abs_difference(other[j], firsts[0][j]) for other in firsts) for j in range(len(seeds))])
     models = {model_xml(env) for env in envs}
     for env in envs:
         env.close()

@@ -32,7 +32,7 @@ from sime.episodes import Episode
 from sime.exploration import ExplorationSampler
 from sime.rng import Generator, RowGenerators, episode_seed
 from sime.storage import EpisodeStore
-from sime.wrappers import MultiAttemptWrapper, NonRepeatableResetError
+from sime.wrappers import MultiAttemptWrapper, NonRepeatableResetError, max_abs_difference
 
 EnvFactory = Callable[[], gym.Env]
 ExplorationKind = Literal["none", "modal", "action", "ddim"]
@@ -348,10 +348,11 @@ class _BatchRunner:
         self.envs.set_attr("next_attempt", attempts)
         obs, infos = self.envs.reset(seed=seeds, options={"reset_mask": mask})
         for i in np.flatnonzero(mask):
-            if self.job[i] is not None and infos["attempt"][i] != self.job[i][1]:
+            if self.job[i] is None:
+                continue
+            if infos["attempt"][i] != self.job[i][1]:
                 raise RuntimeError(f"worker {i} is at attempt {infos['attempt'][i]}, expected {self.job[i][1]}")
-            if self.job[i] is not None:
-                self._check_same_state(self.job[i], _slot(obs, int(i)))
+            self._check_same_state(self.job[i], _slot(obs, int(i)))
         return obs
 
     def _check_same_state(self, job: tuple[int, int], first: dict[str, np.ndarray]) -> None:
@@ -359,7 +360,7 @@ class _BatchRunner:
         # attempts of one state meet across workers, and across a resumed run's processes.
         state, attempt = job
         recorded = self.first_obs.setdefault(state, first)
-        gap = max(float(np.max(np.abs(recorded[k].astype(np.float64) - first[k]), initial=0.0)) for k in first)
+        gap = max_abs_difference(recorded, first)
         if gap > 0:
             raise NonRepeatableResetError(
                 f"attempt {attempt} of initial state {state} (reset seed {self.seeds[state]}) starts from another "

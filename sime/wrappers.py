@@ -150,7 +150,7 @@ class MultiAttemptWrapper(gym.Wrapper[ObsType, ActType, ObsType, ActType], gym.u
         obs, info = self.env.reset(seed=self._state_seed, options=options)
         if self.uses_state_api:
             obs, info = self.env.unwrapped.reset_to(copy.deepcopy(self._state))
-        gap = _max_abs_difference(obs, self._first_obs)
+        gap = max_abs_difference(obs, self._first_obs)
         if gap > self.obs_atol:
             name = self.env.spec.id if self.env.spec is not None else type(self.env.unwrapped).__name__
             how = "its get_state()/reset_to() API" if self.uses_state_api else "a repeated reset seed"
@@ -182,15 +182,17 @@ def _reject_observation_wrappers(env: gym.Env) -> None:
         layer = layer.env
 
 
-def _max_abs_difference(a: Any, b: Any) -> float:
+def max_abs_difference(a: Any, b: Any) -> float:
+    """The largest absolute difference between two observations (arrays, dicts or sequences of
+    them); infinite where their structure or shapes differ."""
     if isinstance(a, dict):
         if not isinstance(b, dict) or a.keys() != b.keys():
             return float("inf")
-        return max((_max_abs_difference(a[k], b[k]) for k in a), default=0.0)
+        return max((max_abs_difference(a[k], b[k]) for k in a), default=0.0)
     if isinstance(a, (tuple, list)):
         if not isinstance(b, (tuple, list)) or len(a) != len(b):
             return float("inf")
-        return max((_max_abs_difference(x, y) for x, y in zip(a, b)), default=0.0)
+        return max((max_abs_difference(x, y) for x, y in zip(a, b)), default=0.0)
     x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if x.shape != y.shape:
         return float("inf")
