@@ -1,9 +1,14 @@
-"""Fixtures shared by the rollout tests."""
+"""Hypothesis settings for the suite and fixtures shared by the rollout tests."""
 
 import pytest
 import torch
+from hypothesis import settings
 
 from sime import DiffusionPolicy
+
+# One fixed draw per property and no example database: a run repeats the last run exactly.
+settings.register_profile("sime", derandomize=True, database=None)
+settings.load_profile("sime")
 
 
 @pytest.fixture(scope="module")

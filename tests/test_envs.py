@@ -294,6 +294,7 @@ def test_image_demos_are_stored_compressed_per_frame_and_read_back(tmp_path):
     (demo,) = read_hdf5(path)
     assert demo.success and demo.observations["agentview_image"].shape == (len(demo), 32, 32, 3)
     env = RobomimicEnv("Lift", cameras=("agentview",), image_size=32)
+    assert read_env_args(path)["env_kwargs"]["seed"] == env.env_kwargs["seed"]  # a replay builds this cube
     restored, _ = env.reset_to({"states": demo.states[0], "model": demo.metadata["model_file"]})
     assert np.array_equal(restored["agentview_image"], demo.observations["agentview_image"][0])
     env.close()

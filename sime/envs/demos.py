@@ -121,8 +121,10 @@ def env_args_for(task: str, cameras: Sequence[str] = (), image_size: int = 84) -
     if cameras:  # robomimic's own names for the camera settings
         env_kwargs = {"camera_names": list(cameras), "camera_heights": image_size, "camera_widths": image_size}
     if spec.entry_point.endswith("RobomimicEnv"):
-        from sime.envs.robomimic import TASKS
+        from sime.envs.robomimic import MODEL_SEED, TASKS
 
+        # robomimic hands env_kwargs to robosuite.make, whose seed fixes the model a replay builds
+        env_kwargs["seed"] = MODEL_SEED
         return {"env_name": TASKS[task].env_name, "type": 1, "env_kwargs": env_kwargs, "sime_task": task}
     return {"env_name": task, "type": "metaworld", "env_kwargs": env_kwargs, "sime_task": task}
 

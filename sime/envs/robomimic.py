@@ -38,6 +38,7 @@ TASKS: dict[str, RobomimicTask] = {
 }
 
 ROBOT_KEYS = ("eef_pos", "eef_quat", "gripper_qpos")
+MODEL_SEED = 0  # robosuite.make's seed: one Lift cube and one Transport payload in every process
 
 
 def low_dim_keys(task: str) -> tuple[str, ...]:
@@ -97,7 +98,7 @@ class RobomimicEnv(gym.Env):
         terminate_on_success: bool = False,
         obs_keys: Sequence[str] | None = None,
         seed: int | None = None,
-        model_seed: int | None = 0,
+        model_seed: int | None = MODEL_SEED,
         cameras: Sequence[str] = (),
         image_size: int = 84,
         gripper_hysteresis: float = 0.0,
@@ -267,10 +268,3 @@ class RobomimicEnv(gym.Env):
 
     def _info(self) -> dict[str, Any]:
         return {"success": self._succeeded}
-
-    def env_args(self) -> dict[str, Any]:
-        """robomimic's ``env_args`` for this env (type 1 = robosuite)."""
-        import robosuite
-
-        kwargs = {k: v for k, v in self.env_kwargs.items() if k not in ("seed",)}
-        return {"env_name": self.spec_.env_name, "env_version": robosuite.__version__, "type": 1, "env_kwargs": kwargs}
