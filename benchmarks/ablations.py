@@ -145,7 +145,6 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
 }
 RERUN = "ablation_sime_rerun"
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
-TASK_WIDTH = len("pick-place-wall-v3-unet") + 2  # the text tables' first column, the longest row name
 LATE_SPAN = 2  # the rounds over which "keeps rising or fades" is read: 3 to 5 of five
 # Twice Table I's training for every policy, π0 included: pick-place-wall's success was still
 # rising at 60k steps and its outcomes were more decided by the state at 120k (results/diversity).
@@ -498,9 +497,10 @@ def report() -> None:
         averages = [task_average(v, tasks, variants[v][1]) for v, tasks in sorted(by_variant.items()) if len(tasks) > 1]
         (OUT / f"{table}.json").write_text(json.dumps(rows, indent=2))
         (OUT / f"{table}_average.json").write_text(json.dumps(averages, indent=2))
+        width = task_width(rows)
         lines = [
             f"{table} table, SIME arm pi1' on held-out states (95% bootstrap CI over seeds and states); paper: Can-20",
-            f"{'task':<{TASK_WIDTH}}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}  "
+            f"{'task':<{width}}{'variant':<22}{'seeds':>6}  {'pi0':>6}  {'SIME':>22}  {'gain':>7}  {'paper':>7}  "
             f"{'Table I SIME, same seeds':>24}  {'difference CI':>16}  {'+ training':>16}  {'rerun SIME, same pi0':>20}  "
             f"{'difference CI':>16}  {'+ training':>16}  selected  collection success",
         ]
@@ -518,7 +518,7 @@ def report() -> None:
                 for key in ("minus_table1_sime_with_training_ci", "minus_rerun_sime_with_training_ci")
             )
             lines.append(
-                f"{r['task']:<{TASK_WIDTH}}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}  "
+                f"{r['task']:<{width}}{r['variant']:<22}{len(r['seeds']):>6}  {r['pi0']:>6.3f}  {cell:>22}  {gain:>7}  {paper:>7}  "
                 f"{r['table1_sime_same_seeds']:>24.3f}  {diff:>16}  {wide:>16}  {rerun:>20}  {rerun_diff:>16}  "
                 f"{rerun_wide:>16}  {r['selected']}  " + " ".join(f"{c:.2f}" for c in r["collect_success"])
             )
@@ -562,13 +562,19 @@ def training_row(task: str, variant: str, runs: list[dict[str, Any]]) -> dict[st
     return row
 
 
+def task_width(rows: list[dict[str, Any]]) -> int:
+    """The text tables' first column: the longest row name and a gap."""
+    return max((len(r["task"]) for r in rows), default=len("task")) + 2
+
+
 def report_training(rows: list[dict[str, Any]]) -> None:
     (OUT / "training.json").write_text(json.dumps(rows, indent=2))
+    width = task_width(rows)
     lines = [
         "training: every policy as Table I trains it (MLP, 60k steps) or as the variant does (train120k: 120k steps;",
         "unet: the U-Net denoiser), same seeds, demos and held-out states",
         "(95% bootstrap CI over seeds and states; pairs share states)",
-        f"{'task':<{TASK_WIDTH}}{'training':>10}{'seeds':>6}  {'pi0':>22}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
+        f"{'task':<{width}}{'training':>10}{'seeds':>6}  {'pi0':>22}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
     ]
     for r in rows:
         for training in ("table1", r["variant"]):
@@ -576,10 +582,10 @@ def report_training(rows: list[dict[str, Any]]) -> None:
             diff = signed(r[f"sime_minus_baseline_{training}_ci"])
             chosen = r[f"selected_{training}"]
             lines.append(
-                f"{r['task']:<{TASK_WIDTH}}{training:>10}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
+                f"{r['task']:<{width}}{training:>10}{len(r['seeds']):>6}  {cells[0]:>22}  {cells[1]:>22}  {cells[2]:>22}  {diff:>17}  "
                 f"{chosen['baseline']} / {chosen['sime']}"
             )
-        lines.append(f"{'':<{TASK_WIDTH}}pi0 {r['variant']} - Table I: {signed(r['pi0_minus_table1_ci'])}")
+        lines.append(f"{'':<{width}}pi0 {r['variant']} - Table I: {signed(r['pi0_minus_table1_ci'])}")
     (OUT / "training.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -656,16 +662,17 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
     (OUT / "rounds.json").write_text(json.dumps(rows, indent=2))
     rises = [r for task, runs in sorted(rounds.items()) if (r := late_rise(task, runs)) is not None]
     (OUT / "rounds_rise.json").write_text(json.dumps(rises, indent=2))
+    width = task_width(rows)
     lines = [
         "multi-round table, held-out success per round (round 0 = pi0; 95% bootstrap CI over seeds and states)",
         "paper (Can-10 and Can-20, Fig. 3, given as a figure only): SIME keeps rising over 5 rounds; the baseline's gain fades",
-        f"{'task':<{TASK_WIDTH}}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
+        f"{'task':<{width}}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
     ]
     for r in rows:
         cells = [with_ci(r, arm) for arm in ("baseline", "sime")]
         diff = signed(r["sime_minus_baseline_ci"])
         lines.append(
-            f"{r['task']:<{TASK_WIDTH}}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
+            f"{r['task']:<{width}}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
             f"{r['selected']['baseline']} / {r['selected']['sime']}"
         )
     lines += [rise_line(r) for r in rises]
