@@ -48,15 +48,16 @@ import numpy as np
 
 from sime.envs.experts import MetaWorldWallExpert
 from sime.episodes import Episode
+from sime.results import COLLECTION, EVAL, EVAL_IN_SAMPLE, policy_folder
 from sime.selection import inter_demo, keep_mask
 from sime.storage import read_hdf5
 
 OUT = Path(__file__).parent / "results" / "modes"
 ROUTES = ("over", "left", "right", "none")
-# where each policy's attempts are stored in a unit's seed folder: on the collection states
-# (π0's noise-free in-sample evaluation, the SIME arm's collection) and on held-out states
-COLLECTION = {"pi0": "round0/init/eval_in_sample.hdf5", "sime": "round0/sime/collect.hdf5"}
-HELD_OUT = {"pi0": "round0/init/eval.hdf5", "baseline": "round1/baseline/eval.hdf5", "sime": "round1/sime/eval.hdf5"}
+# (round, arm's folder, file) of each policy's attempts: on the collection states (π0's
+# noise-free in-sample evaluation, the SIME arm's collection) and on held-out states
+ON_COLLECTION_STATES = {"pi0": (0, "init", EVAL_IN_SAMPLE), "sime": (0, "sime", COLLECTION)}
+ON_HELD_OUT = {"pi0": (0, "init", EVAL), "baseline": (1, "baseline", EVAL), "sime": (1, "sime", EVAL)}
 
 
 def routes_of(episodes: Sequence[Episode]) -> list[str]:
@@ -113,8 +114,8 @@ def unit_modes(run: Path) -> dict[str, Any]:
     if cfg["task"] not in MetaWorldWallExpert.STRATEGIES:
         raise SystemExit(f"{run}: routes are read on {sorted(MetaWorldWallExpert.STRATEGIES)}, not {cfg['task']!r}")
     (seed,) = cfg["seeds"]
-    folder = run / f"seed{seed}"
-    missing = [str(folder / p) for p in COLLECTION.values() if not (folder / p).exists()]
+    collection, held_out = (stored_attempts(run, seed, where) for where in (ON_COLLECTION_STATES, ON_HELD_OUT))
+    missing = [str(p) for p in collection.values() if not p.exists()]
     if missing:
         raise SystemExit(f"{run}: round 0 has not finished, missing {missing}")
     theta = cfg["threshold"]
@@ -123,17 +124,22 @@ def unit_modes(run: Path) -> dict[str, Any]:
         "task": cfg["task"],
         "seed": seed,
         "threshold": theta,
-        "sources": [COLLECTION, HELD_OUT],
+        "sources": [{arm: str(p.relative_to(run)) for arm, p in paths.items()} for paths in (collection, held_out)],
     }
-    result["collection"] = compare_to_pi0(folder, COLLECTION, theta)
-    if all((folder / p).exists() for p in HELD_OUT.values()):
-        result["held_out"] = compare_to_pi0(folder, HELD_OUT, None)
+    result["collection"] = compare_to_pi0(collection, theta)
+    if all(p.exists() for p in held_out.values()):
+        result["held_out"] = compare_to_pi0(held_out, None)
     return result
 
 
-def compare_to_pi0(folder: Path, sources: dict[str, str], threshold: float | None) -> dict[str, Any]:
+def stored_attempts(run: Path, seed: int, where: dict[str, tuple[int, str, str]]) -> dict[str, Path]:
+    """Each policy's file of attempts in a run folder, from its (round, arm's folder, file)."""
+    return {arm: run / policy_folder(seed, r, folder) / name for arm, (r, folder, name) in where.items()}
+
+
+def compare_to_pi0(sources: dict[str, Path], threshold: float | None) -> dict[str, Any]:
     """:func:`arm_summary` of each policy's stored attempts, the others' ``novel`` against π0's routes."""
-    episodes = {arm: read_hdf5(folder / path) for arm, path in sources.items()}
+    episodes = {arm: read_hdf5(path) for arm, path in sources.items()}
     routes = {arm: routes_of(eps) for arm, eps in episodes.items()}
     reference = routes_by_state(episodes["pi0"], routes["pi0"])
     return {arm: arm_summary(eps, routes[arm], None if arm == "pi0" else reference, threshold) for arm, eps in episodes.items()}
