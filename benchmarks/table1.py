@@ -48,6 +48,8 @@ import numpy as np
 from sime.config import ImproveConfig
 from sime.diffusion.train import trained_steps
 from sime.envs.experts import MetaWorldWallExpert
+from sime.envs.robomimic import MODEL_SEED
+from sime.envs.robomimic import TASKS as ROBOMIMIC_TASKS
 from sime.loop import ImproveRun, evaluated, run_improve
 from sime.metrics import average_gain_bootstrap, bootstrap_means, interval, pooled_within_sd, units_for_power
 from sime.protocol import paper_config
@@ -85,6 +87,10 @@ STRONG_PI0 = f"pi0_at_least_{MIN_PI0}"  # average.json's key for that average
 # on pick-place-wall the U-Net's pi0 already solves 0.31 on the protocol's 10 (results/diversity).
 HEADROOM_ROWS = {("Can", "unet", 10), ("Lift", "unet", 5), ("pick-place-wall-v3", "unet", 10)}
 UNET_HEADROOM = "unet_headroom"  # average.json's key for their average
+# The tasks whose robosuite model build draws a size (Lift's cube, Transport's payload;
+# reset_determinism.py): before RobomimicEnv's model_seed every worker drew its own, so a
+# unit file without "model_seed" played a scene that changed between a state's attempts.
+MODEL_DRAWN = ("Lift", "Transport")
 
 # Where every unit departs from the paper protocol, and why:
 COMMON: dict[str, Any] = {
@@ -221,7 +227,10 @@ def run_unit(task: str, seed: int, parallel_arms: bool = False, denoiser: str = 
         results = run_improve(config, run, parallel_arms=parallel_arms)
     out = OUT / "units" / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"wall_s": sessions, "results": results}, indent=2))
+    unit: dict[str, Any] = {"wall_s": sessions, "results": results}
+    if task in ROBOMIMIC_TASKS:
+        unit["model_seed"] = MODEL_SEED
+    out.write_text(json.dumps(unit, indent=2))
     if task in MetaWorldWallExpert.STRATEGIES:  # the routes need the run folder's episodes
         modes.write_unit(run)
     if control_finished(run, seed, config):  # it ran beside the unit
@@ -294,6 +303,7 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     }
     record["collected"] = {arm: [e["collected"]["success_rate"] for e in entries] for arm, entries in round1.items()}
     record["wall_s"] = [sum(u["wall_s"]) for u in units]
+    record["model_seeds"] = [u.get("model_seed") for u in units] if task in MODEL_DRAWN else None
     record["setting"] = {"denoiser": record["denoiser"], "train_steps": cfg["train"]["iterations"]}
     return record
 
@@ -588,6 +598,8 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
         lines.append(closed_line(r))
+        if r.get("model_seeds"):
+            lines.append(model_line(r))
         if r["demos_only"] is not None:
             lines.append(
                 f"{row_label(r)}: retraining control (pi0 fine-tuned on the demos alone, same steps; "
@@ -606,6 +618,19 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
                 f"per-seed gains over pi0: baseline {gains['baseline']}, SIME {gains['sime']}"
             )
     return "\n".join(lines)
+
+
+def model_line(record: dict[str, Any]) -> str:
+    """Which seeds of a Lift or Transport row built one model in every worker (MODEL_DRAWN)."""
+    seeds, models = record["seeds"], record["model_seeds"]
+    drawn = [s for s, m in zip(seeds, models) if m is None]
+    fixed = [s for s, m in zip(seeds, models) if m is not None]
+    parts = [f"seeds {fixed} built one model in every worker (model_seed {MODEL_SEED})"] if fixed else []
+    if drawn:
+        parts.append(
+            f"seeds {drawn} ran before model_seed: each worker drew its own, so a state's attempts could differ in the scene"
+        )
+    return f"{row_label(record)}: " + "; ".join(parts)
 
 
 def closed_line(record: dict[str, Any]) -> str:
