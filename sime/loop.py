@@ -22,6 +22,7 @@ import json
 import multiprocessing
 import os
 import pickle
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -309,7 +310,7 @@ class ImproveRun:
         finally:
             for proc in procs.values():
                 if proc.is_alive():
-                    proc.terminate()  # killed here (Ctrl-C): the run resumes from what they wrote
+                    _kill_arm(proc.pid)  # killed here (Ctrl-C): the run resumes from what they wrote
                     proc.join()
         failed = [arm for arm, proc in procs.items() if proc.exitcode != 0]
         if failed:
@@ -387,6 +388,7 @@ def _play_arm(
     arm: str,
 ) -> None:
     """An arm process: play ``arm``'s rounds of ``seed`` into ``out``, after π0 (:meth:`ImproveRun._play_arms_apart`)."""
+    os.setpgrp()  # its own process group, which its env workers join: :func:`_kill_arm` ends them all at once
     threading.Thread(target=_exit_with_parent, args=(driver,), daemon=True).start()
     torch.set_num_threads(threads)
     run = ImproveRun(config, out, env_fn, progress, backend, address)
@@ -403,20 +405,17 @@ def _exit_with_parent(driver: int) -> None:
     got here): a rerun of the driver would otherwise start a second writer of the same files."""
     while os.getppid() == driver:
         time.sleep(1.0)
-    # nobody asked for this teardown's output: the main thread, still running, would print a
-    # traceback for each env worker's pipe as it closes
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    os.dup2(devnull, 2)
-    # again until none are left: the main thread may be starting an env worker right now
-    for _ in range(10):
-        if not (workers := multiprocessing.active_children()):
-            break
-        for worker in workers:
-            worker.kill()  # an env worker left behind would print a BrokenPipeError traceback
-        for worker in workers:
-            worker.join(timeout=5.0)
-    os._exit(1)
+    _kill_arm(os.getpid())
+
+
+def _kill_arm(pid: int) -> None:
+    """SIGKILL arm process ``pid`` with its process group (:func:`_play_arm`): every env worker it
+    started goes with it, even one forked a moment ago, and none is left to print a
+    BrokenPipeError traceback for its closed pipe."""
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except ProcessLookupError:  # not yet its group's leader: no worker has been started either
+        os.kill(pid, signal.SIGKILL)
 
 
 def _check_picklable(env_fn: Callable) -> None:

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -392,7 +393,9 @@ def _alive(pid: int) -> bool:
     return bool(fields) and fields[0] != "Z"
 
 
-def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["killed", "ctrl-c"])
+def test_arm_processes_end_when_their_driver_is_killed(tmp_path, sig):
+    """SIGKILL: each arm notices its driver is gone; SIGINT (Ctrl-C): the driver ends them."""
     # 400 collection attempts of 200 steps each: the arms are still collecting when the driver dies
     cfg = dict(TINY_LOOP, collect_states=200, eval_attempts=2, max_episode_steps=200)
     cfg.update(train=TINY_TRAIN, policy=TINY_MLP)
@@ -415,6 +418,8 @@ def test_arm_processes_end_when_their_driver_is_killed(tmp_path):
         time.sleep(3)
         workers = [w for arm in arms for w in _children(arm)]
         assert all(_alive(pid) for pid in arms + workers)  # playing their collections
+        driver.send_signal(sig)
+        assert driver.wait(timeout=60) != 0
     finally:
         driver.kill()
         driver.wait()
