@@ -401,6 +401,9 @@ def test_arm_processes_end_when_their_driver_is_killed(tmp_path, sig):
     cfg.update(train=TINY_TRAIN, policy=TINY_MLP)
     (tmp_path / "config.json").write_text(json.dumps(ImproveConfig(**cfg).to_dict()))
     script = (
+        # Ctrl-C as a terminal's driver gets it: a job a shell puts in the background (CI's, maybe)
+        # starts with SIGINT ignored, and so would this driver
+        "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
         "import sys; from sime.config import ImproveConfig; from sime.loop import run_improve; "
         "run_improve(ImproveConfig.from_file(sys.argv[1]), sys.argv[2], progress=False, parallel_arms=True)"
     )
