@@ -598,7 +598,7 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
             f"wall {[round(w / 60) for w in r['wall_s']]} min per unit"
         )
         lines.append(closed_line(r))
-        if r.get("model_seeds"):
+        if r["model_seeds"]:
             lines.append(model_line(r))
         if r["demos_only"] is not None:
             lines.append(
