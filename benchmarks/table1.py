@@ -87,10 +87,6 @@ STRONG_PI0 = f"pi0_at_least_{MIN_PI0}"  # average.json's key for that average
 # on pick-place-wall the U-Net's pi0 already solves 0.31 on the protocol's 10 (results/diversity).
 HEADROOM_ROWS = {("Can", "unet", 10), ("Lift", "unet", 5), ("pick-place-wall-v3", "unet", 10)}
 UNET_HEADROOM = "unet_headroom"  # average.json's key for their average
-# The tasks whose robosuite model build draws a size (Lift's cube, Transport's payload;
-# reset_determinism.py): before RobomimicEnv's model_seed every worker drew its own, so a
-# unit file without "model_seed" played a scene that changed between a state's attempts.
-MODEL_DRAWN = ("Lift", "Transport")
 
 # Where every unit departs from the paper protocol, and why:
 COMMON: dict[str, Any] = {
@@ -303,7 +299,7 @@ def task_record(task: str, units: list[dict[str, Any]], grids: list[np.ndarray])
     }
     record["collected"] = {arm: [e["collected"]["success_rate"] for e in entries] for arm, entries in round1.items()}
     record["wall_s"] = [sum(u["wall_s"]) for u in units]
-    record["model_seeds"] = [u.get("model_seed") for u in units] if task in MODEL_DRAWN else None
+    record["model_seeds"] = [u.get("model_seed") for u in units] if draws_on_build(task) else None
     record["setting"] = {"denoiser": record["denoiser"], "train_steps": cfg["train"]["iterations"]}
     return record
 
@@ -620,8 +616,15 @@ def table_text(records: list[dict[str, Any]], average: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def draws_on_build(task: str) -> bool:
+    """Whether robosuite draws part of the task's model when it builds it: before RobomimicEnv's
+    model_seed every worker drew its own, so a unit file without "model_seed" played a scene
+    that changed between a state's attempts."""
+    return task in ROBOMIMIC_TASKS and bool(ROBOMIMIC_TASKS[task].drawn_on_build)
+
+
 def model_line(record: dict[str, Any]) -> str:
-    """Which seeds of a Lift or Transport row built one model in every worker (MODEL_DRAWN)."""
+    """Which seeds of a row whose model build draws a size built one model in every worker."""
     seeds, models = record["seeds"], record["model_seeds"]
     drawn = [s for s, m in zip(seeds, models) if m is None]
     fixed = [s for s, m in zip(seeds, models) if m is not None]

@@ -11,6 +11,7 @@ from sime import MultiAttemptWrapper  # noqa: E402
 from sime.envs import MetaWorldEnv, RobomimicEnv, env_id, low_dim_keys, make_env  # noqa: E402
 from sime.envs.demos import collect_demos, record_expert_episode, write_demos  # noqa: E402
 from sime.envs.experts import MetaWorldWallExpert, make_expert  # noqa: E402
+from sime.envs.robomimic import TASKS  # noqa: E402
 from sime.storage import read_env_args, read_hdf5  # noqa: E402
 
 OBS_DIMS = {"Lift": 19, "Can": 23, "Square": 23, "Transport": 59, "ToolHang": 53}
@@ -58,7 +59,7 @@ def test_robosuite_restore_is_exact_in_the_same_and_in_a_fresh_instance():
         env.reset_to({"model": state["model"]})
 
 
-@pytest.mark.parametrize("task", ["Lift", "Transport"])
+@pytest.mark.parametrize("task", [t for t, spec in TASKS.items() if spec.drawn_on_build])
 def test_robosuite_instances_reset_with_one_seed_start_alike(task):
     """Lift's cube and Transport's payload are drawn when the model is built: every instance
     must draw them alike, or a state's attempts on different workers start apart."""

@@ -27,13 +27,21 @@ class RobomimicTask:
     robots: tuple[str, ...]
     horizon: int  # robomimic's evaluation horizon (PH)
     extra_kwargs: tuple[tuple[str, Any], ...] = ()
+    # What robosuite draws when it builds the model, which model_seed fixes (benchmarks/reset_determinism.py)
+    drawn_on_build: str = ""
 
 
 TASKS: dict[str, RobomimicTask] = {
-    "Lift": RobomimicTask("Lift", ("Panda",), 400),
+    "Lift": RobomimicTask("Lift", ("Panda",), 400, drawn_on_build="cube size"),
     "Can": RobomimicTask("PickPlaceCan", ("Panda",), 400),
     "Square": RobomimicTask("NutAssemblySquare", ("Panda",), 400),
-    "Transport": RobomimicTask("TwoArmTransport", ("Panda", "Panda"), 700, (("env_configuration", "single-arm-opposed"),)),
+    "Transport": RobomimicTask(
+        "TwoArmTransport",
+        ("Panda", "Panda"),
+        700,
+        (("env_configuration", "single-arm-opposed"),),
+        drawn_on_build="payload size",
+    ),
     "ToolHang": RobomimicTask("ToolHang", ("Panda",), 700),
 }
 
