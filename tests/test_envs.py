@@ -9,9 +9,9 @@ pytest.importorskip("metaworld")
 
 from sime import MultiAttemptWrapper  # noqa: E402
 from sime.envs import MetaWorldEnv, RobomimicEnv, env_id, low_dim_keys, make_env  # noqa: E402
-from sime.envs.demos import collect_demos, record_expert_episode, write_demos  # noqa: E402
+from sime.envs.demos import collect_demos, env_args_for, record_expert_episode, write_demos  # noqa: E402
 from sime.envs.experts import MetaWorldWallExpert, make_expert  # noqa: E402
-from sime.envs.robomimic import TASKS  # noqa: E402
+from sime.envs.robomimic import MODEL_SEED, TASKS  # noqa: E402
 from sime.storage import read_env_args, read_hdf5  # noqa: E402
 
 OBS_DIMS = {"Lift": 19, "Can": 23, "Square": 23, "Transport": 59, "ToolHang": 53}
@@ -282,6 +282,13 @@ def test_cameras_render_the_right_way_up_and_restore_exactly():
     wall.close()
     with pytest.raises(ValueError, match="unknown Meta-World cameras"):
         make_env("reach-v3", cameras=("agentview",))
+
+
+@pytest.mark.parametrize("model_seed", [MODEL_SEED, 3, None])
+def test_env_args_record_the_model_seed_the_env_was_built_with(model_seed):
+    env = RobomimicEnv("Lift", model_seed=model_seed)
+    assert env_args_for("Lift", model_seed=model_seed)["env_kwargs"]["seed"] == env.env_kwargs["seed"]
+    env.close()
 
 
 def test_image_demos_are_stored_compressed_per_frame_and_read_back(tmp_path):

@@ -15,7 +15,7 @@ from tqdm.auto import tqdm
 from sime.config import DemoStrategies
 from sime.envs import make_env
 from sime.envs.experts import make_expert
-from sime.envs.robomimic import RobomimicEnv
+from sime.envs.robomimic import MODEL_SEED, RobomimicEnv
 from sime.episodes import Episode
 from sime.storage import write_hdf5
 
@@ -112,8 +112,11 @@ def _camera_kwargs(cameras: Sequence[str], image_size: int) -> dict[str, Any]:
     return {"cameras": tuple(cameras), "image_size": image_size} if cameras else {}
 
 
-def env_args_for(task: str, cameras: Sequence[str] = (), image_size: int = 84) -> dict[str, Any]:
-    """robomimic's ``env_args`` for a task, with its camera settings (sime adds ``sime_task``)."""
+def env_args_for(
+    task: str, cameras: Sequence[str] = (), image_size: int = 84, model_seed: int | None = MODEL_SEED
+) -> dict[str, Any]:
+    """robomimic's ``env_args`` for a task, with its camera settings (sime adds ``sime_task``);
+    ``model_seed`` is the one a RoboMimic env was built with (see :class:`RobomimicEnv`)."""
     from sime.envs import env_id
 
     spec = gym.spec(env_id(task))
@@ -121,10 +124,10 @@ def env_args_for(task: str, cameras: Sequence[str] = (), image_size: int = 84) -
     if cameras:  # robomimic's own names for the camera settings
         env_kwargs = {"camera_names": list(cameras), "camera_heights": image_size, "camera_widths": image_size}
     if spec.entry_point.endswith("RobomimicEnv"):
-        from sime.envs.robomimic import MODEL_SEED, TASKS
+        from sime.envs.robomimic import TASKS
 
         # robomimic hands env_kwargs to robosuite.make, whose seed fixes the model a replay builds
-        env_kwargs["seed"] = MODEL_SEED
+        env_kwargs["seed"] = model_seed
         return {"env_name": TASKS[task].env_name, "type": 1, "env_kwargs": env_kwargs, "sime_task": task}
     return {"env_name": task, "type": "metaworld", "env_kwargs": env_kwargs, "sime_task": task}
 
