@@ -305,6 +305,8 @@ def save_progress(task: str, seed: int, variant: str, denoiser: str = "mlp", dem
     if not saved.exists():
         raise SystemExit(f"{saved} does not exist yet: the run has not finished a round")
     results = json.loads(saved.read_text())
+    if len(unit_rounds(results)) < 2:  # π0 alone: every table reads round 1
+        raise SystemExit(f"{saved} holds only pi0 (round 0): the run has not finished a round")
     unit = {"wall_s": None, "finished": "summary" in results, "results": results}
     return write_unit(row_name(task, denoiser, demos), seed, variant, unit)
 
