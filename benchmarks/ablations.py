@@ -680,7 +680,7 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
     lines += [rise_line(r) for r in rises]
     (OUT / "rounds.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot_rounds(rows)
+    plot_rounds(rows, rounds)
 
 
 def plot_table(table: str, rows: list[dict[str, Any]]) -> None:
@@ -714,21 +714,30 @@ def plot_table(table: str, rows: list[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
-def plot_rounds(rows: list[dict[str, Any]]) -> None:
+def plot_rounds(rows: list[dict[str, Any]], rounds: dict[str, list[dict[str, Any]]]) -> None:
+    """``rounds.png``: each seed's held-out success by round (thin) and the mean over seeds
+    (thick, with its CI), dashed where fewer seeds have reached the round, because a mean
+    over a changing set of seeds moves with the set as much as with the rounds."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    for task in sorted({r["task"] for r in rows}):
+    for task, runs in sorted(rounds.items()):
         mine = [r for r in rows if r["task"] == task]
-        x = [r["round"] for r in mine]
+        every = [r for r in mine if r["seeds"] == mine[0]["seeds"]]
+        fewer = mine[len(every) - 1 :]
         for arm, color in (("baseline", "tab:blue"), ("sime", "tab:orange")):
-            ax.plot(x, [r[arm] for r in mine], "o-", color=color, label=f"{task} {arm}")
-            ax.fill_between(x, *zip(*(r[arm + "_ci"] for r in mine)), color=color, alpha=0.15)
-    seeds = sorted({r["seeds"] for r in rows})
-    ax.set_title(f"seeds per round: {', '.join(map(str, seeds))}", fontsize=9)
+            for s in seed_rounds(runs):
+                y = [success_per_state(round_entry(s, r, arm)["eval"]).mean() for r in range(len(s))]
+                ax.plot(range(len(s)), y, "-", color=color, linewidth=0.8, alpha=0.35)
+            ax.plot([r["round"] for r in every], [r[arm] for r in every], "o-", color=color, label=f"{task} {arm}")
+            if len(fewer) > 1:
+                ax.plot([r["round"] for r in fewer], [r[arm] for r in fewer], "o--", color=color, markerfacecolor="none")
+            ax.fill_between([r["round"] for r in every], *zip(*(r[arm + "_ci"] for r in every)), color=color, alpha=0.15)
+    seeds = ", ".join(f"{r['round']}: {r['seeds']}" for r in rows)
+    ax.set_title(f"thin: one seed; thick: mean (seeds by round {seeds})", fontsize=8)
     ax.set_xticks(range(max(r["round"] for r in rows) + 1))
     ax.set_xlabel("round (0 = π0)")
     ax.set_ylabel("held-out success")
