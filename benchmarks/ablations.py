@@ -243,7 +243,7 @@ def run_variant(
     base, run = TABLE1_RUNS / name, RUNS / f"{name}_{variant}"
     config = variant_config(task, seed, variant, denoiser, demos)
     shared = shared_paths(seed, variant, config)
-    rebuilt = not all((base / p).exists() for p in shared)
+    rebuilt = rebuilds(base, shared)
     if variant == RERUN and not rebuilt:
         raise SystemExit(f"{base} has Table I's pi0, from which {variant} would replay Table I's SIME arm exactly")
     if rebuilt:
@@ -270,6 +270,12 @@ def run_variant(
         else:
             print(f"warning: the rebuilt pi0's evaluations differ from {table1_unit}: pairing with Table I is off")
     return write_unit(row_name(task, denoiser, demos), seed, variant, unit)
+
+
+def rebuilds(base: Path, shared: list[str | Path]) -> bool:
+    """Whether a variant rebuilds what it shares with its Table I unit: this machine's run
+    folder of that unit (``base``) lacks some of it."""
+    return not all((base / p).exists() for p in shared)
 
 
 def adopt_pi0(source: Path, target: Path, config: ImproveConfig, seed: int, variant: str) -> None:
@@ -307,7 +313,9 @@ def save_progress(task: str, seed: int, variant: str, denoiser: str = "mlp", dem
     results = json.loads(saved.read_text())
     if len(unit_rounds(results)) < 2:  # π0 alone: every table reads round 1
         raise SystemExit(f"{saved} holds only pi0 (round 0): the run has not finished a round")
-    unit = {"wall_s": None, "finished": "summary" in results, "results": results}
+    config = variant_config(task, seed, variant, denoiser, demos)
+    rebuilt = rebuilds(TABLE1_RUNS / unit_name(task, seed, denoiser, demos), shared_paths(seed, variant, config))
+    unit = {"wall_s": None, "finished": "summary" in results, "rebuilt": rebuilt, "results": results}
     return write_unit(row_name(task, denoiser, demos), seed, variant, unit)
 
 
@@ -659,6 +667,40 @@ def rise_line(r: dict[str, Any]) -> str:
     )
 
 
+def rebuilt_round1(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each rounds unit's π0 and round-1 policies beside its Table I unit's, which the same
+    seeds, demos and states built on older code: how far a retraining moves them on the same
+    (or, after a π0 that moved, nearly the same) data. Paired over states; units that shared
+    Table I's files instead of rebuilding them are left out."""
+    rows = []
+    for unit in runs:
+        seed, mine = seed_of(unit), unit["results"]
+        # a finished unit that rebuilt says whether its π0 came out equal; one that did not shares Table I's
+        if len(unit_rounds(mine)) < 2 or not unit.get("rebuilt", "pi0_equals_table1" in unit):
+            continue
+        theirs = table1_unit(task, seed)["results"]
+        row: dict[str, Any] = {"task": task, "seed": seed, "pi0_equal": same_pi0(mine, theirs)}
+        for arm in ("pi0", "baseline", "sime"):
+            grids = [per_state(results, arm)[None] for results in (mine, theirs)]
+            boot = bootstrap_means(grids)
+            row[arm] = {"rebuilt": float(grids[0].mean()), "table1": float(grids[1].mean())}
+            row[arm]["difference_ci"] = list(interval(boot[:, 0] - boot[:, 1]))
+            if arm != "pi0":
+                row[arm]["selected"] = [unit_rounds(results)[1][arm]["selected"] for results in (mine, theirs)]
+        rows.append(row)
+    return rows
+
+
+def rebuilt_line(r: dict[str, Any]) -> str:
+    cells = [
+        f"{arm} {r[arm]['rebuilt']:.3f} vs {r[arm]['table1']:.3f} {signed(r[arm]['difference_ci'])}"
+        + (f" (kept {r[arm]['selected'][0]} / {r[arm]['selected'][1]})" if arm != "pi0" else "")
+        for arm in ("pi0", "baseline", "sime")
+    ]
+    equal = "equal" if r["pi0_equal"] else "not equal"
+    return f"{r['task']} seed {r['seed']} (pi0 {equal} state by state): " + "; ".join(cells)
+
+
 def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
     rows = [row for task, runs in sorted(rounds.items()) for row in rounds_rows(task, runs)]
     (OUT / "rounds.json").write_text(json.dumps(rows, indent=2))
@@ -678,6 +720,10 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
             f"{r['selected']['baseline']} / {r['selected']['sime']}"
         )
     lines += [rise_line(r) for r in rises]
+    rebuilt = [r for task, runs in sorted(rounds.items()) for r in rebuilt_round1(task, runs)]
+    (OUT / "rounds_rebuilt.json").write_text(json.dumps(rebuilt, indent=2))
+    lines.append("rounds units rebuilt against Table I's unit of the same seed (held out, paired CI of rebuilt - Table I):")
+    lines += [rebuilt_line(r) for r in rebuilt]
     (OUT / "rounds.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot_rounds(rows, rounds)
