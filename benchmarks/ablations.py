@@ -22,7 +22,8 @@ variants go to ``results/ablations/units/``. ``--report`` writes
 ours (a variant run on several tasks also gets its gain averaged over them, beside Table I's
 SIME on the same seeds: ``{selection,ablation}_average.json``), ``rounds.{txt,json,png}``
 with ``rounds_rise.json`` (each arm's rise over the last two rounds, the paper's "keeps
-rising" read as a paired interval), and ``training.{txt,json}`` (``train120k``: all three
+rising" read as a paired interval) and ``rounds_rebuilt.json`` (a rounds unit that rebuilt
+π0 and round 1 on today's code, against its Table I unit), and ``training.{txt,json}`` (``train120k``: all three
 arms trained twice as long, beside Table I's same seeds).
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0          # first
@@ -722,8 +723,9 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
     lines += [rise_line(r) for r in rises]
     rebuilt = [r for task, runs in sorted(rounds.items()) for r in rebuilt_round1(task, runs)]
     (OUT / "rounds_rebuilt.json").write_text(json.dumps(rebuilt, indent=2))
-    lines.append("rounds units rebuilt against Table I's unit of the same seed (held out, paired CI of rebuilt - Table I):")
-    lines += [rebuilt_line(r) for r in rebuilt]
+    if rebuilt:
+        lines.append("rounds units rebuilt against Table I's unit of the same seed (held out, paired CI of rebuilt - Table I):")
+        lines += [rebuilt_line(r) for r in rebuilt]
     (OUT / "rounds.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot_rounds(rows, rounds)
