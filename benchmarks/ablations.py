@@ -23,8 +23,8 @@ ours (a variant run on several tasks also gets its gain averaged over them, besi
 SIME on the same seeds: ``{selection,ablation}_average.json``), ``rounds.{txt,json,png}``
 with ``rounds_rise.json`` (each arm's rise over the last two rounds, the paper's "keeps
 rising" read as a paired interval) and ``rounds_rebuilt.json`` (a rounds unit that rebuilt
-π0 and round 1 on today's code, against its Table I unit), and ``training.{txt,json}`` (``train120k``: all three
-arms trained twice as long, beside Table I's same seeds).
+π0 and round 1 on today's code, against its Table I unit), and ``training.{txt,json}``
+(``train120k``: all three arms trained twice as long, beside Table I's same seeds).
 
     OMP_NUM_THREADS=1 python benchmarks/table1.py pick-place-wall-v3 --seed 0          # first
     OMP_NUM_THREADS=1 python benchmarks/ablations.py pick-place-wall-v3 selection_random --seed 0
@@ -687,7 +687,7 @@ def rebuilt_round1(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]
             row[arm] = {"rebuilt": float(grids[0].mean()), "table1": float(grids[1].mean())}
             row[arm]["difference_ci"] = list(interval(boot[:, 0] - boot[:, 1]))
             if arm != "pi0":
-                row[arm]["selected"] = [unit_rounds(results)[1][arm]["selected"] for results in (mine, theirs)]
+                row[arm]["selected"] = [round_entry(unit_rounds(results), 1, arm)["selected"] for results in (mine, theirs)]
         rows.append(row)
     return rows
 

@@ -65,6 +65,12 @@ CONFIG = TrainConfig(lr=3e-4, betas=(0.95, 0.999))
 GEMM_SHAPE = (64 * SHAPE["horizon"], 5 * 128, 128)
 
 
+def torch_default_adamw(policy: torch.nn.Module, config: TrainConfig) -> torch.optim.AdamW:
+    """torch's default AdamW (one kernel per parameter): the update train() used before the
+    fused one of :func:`~sime.diffusion.train.make_optimizer`."""
+    return torch.optim.AdamW(policy.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay)
+
+
 def synthetic_data(n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Chunks that depend smoothly on the observation, so that the loss can fall."""
     gen = torch.Generator().manual_seed(seed)
@@ -85,11 +91,7 @@ class Trainer:
         self.ema.load_state_dict(self.policy.state_dict())
         if compiled:  # as train() does with TrainConfig(compile=True)
             self.policy.model.compile()
-        self.optimizer = (
-            make_optimizer(self.policy, CONFIG)
-            if fused
-            else torch.optim.AdamW(self.policy.parameters(), lr=CONFIG.lr, betas=CONFIG.betas, weight_decay=CONFIG.weight_decay)
-        )
+        self.optimizer = make_optimizer(self.policy, CONFIG) if fused else torch_default_adamw(self.policy, CONFIG)
         self.batch, self.bf16, self.fused, self.compiled, self.obs, self.actions = batch, bf16, fused, compiled, obs, actions
         self.generator = torch.Generator().manual_seed(1)
 

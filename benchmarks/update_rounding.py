@@ -7,11 +7,12 @@ operations, so the weights part by rounding and the gap grows with the steps. A 
 trained before that commit is therefore not rebuilt bit for bit by today's code from the
 same seed, data and steps, though its held-out loss is the same (``train_speed.json``).
 
-This script trains the paper protocol's policy (MLP denoiser unless told) on a task's scripted demos with
-:func:`~sime.diffusion.train.train`, once as the library does and once with torch's default
-AdamW in ``make_optimizer``'s place, from the same seed, for each step count; plus the
-library's update twice (``repeat_equal``: training itself is deterministic on one thread).
-Each record gives whether the EMA weights are equal and their largest and relative gap.
+This script trains the paper protocol's policy (MLP denoiser unless told) on a task's
+scripted demos with :func:`~sime.diffusion.train.train`, once as the library does and once
+with torch's default AdamW (``train_speed.torch_default_adamw``) in ``make_optimizer``'s
+place, from the same seed, for each step count; plus the library's update twice
+(``repeat_equal``: training itself is deterministic on one thread). Each record gives
+whether the EMA weights are equal and their largest and relative gap.
 
     OMP_NUM_THREADS=1 python benchmarks/update_rounding.py [--task pick-place-wall-v3] [--steps 300 3000]
     # writes results/update_rounding.json; ~4 minutes on one core
@@ -28,6 +29,7 @@ from pathlib import Path
 from unittest.mock import patch
 
 import torch
+from train_speed import torch_default_adamw
 
 from sime.diffusion import DiffusionPolicy, DiffusionPolicyConfig, WindowDataset
 from sime.envs.demos import write_demos
@@ -37,11 +39,6 @@ from sime.storage import read_hdf5
 OUT = Path(__file__).parent / "results" / "update_rounding.json"
 # the module, not the function sime.diffusion re-exports under the same name
 training = importlib.import_module("sime.diffusion.train")
-
-
-def torch_default_adamw(policy: torch.nn.Module, config: training.TrainConfig) -> torch.optim.AdamW:
-    """The update train() used before commit 7047914."""
-    return torch.optim.AdamW(policy.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay)
 
 
 def trained_weights(episodes, policy_kwargs: dict, config: training.TrainConfig) -> dict[str, torch.Tensor]:
