@@ -21,8 +21,10 @@ variants go to ``results/ablations/units/``. ``--report`` writes
 ``results/ablations/{selection,ablation}.{txt,json,png}`` with the paper's Can-20 gains beside
 ours (a variant run on several tasks also gets its gain averaged over them, beside Table I's
 SIME on the same seeds: ``{selection,ablation}_average.json``), ``rounds.{txt,json,png}``
-with ``rounds_rise.json`` (each arm's rise over the last two rounds, the paper's "keeps
-rising" read as a paired interval) and ``rounds_rebuilt.json`` (a rounds unit that rebuilt
+(pooled over the seeds that reached each round, with how many evaluation states each policy
+never solved) with ``rounds_per_seed.json`` (each seed alone), ``rounds_rise.json`` (each
+arm's rise over the last two rounds, the paper's "keeps rising" read as a paired interval,
+pooled and per seed) and ``rounds_rebuilt.json`` (a rounds unit that rebuilt
 π0 and round 1 on today's code, against its Table I unit), and ``training.{txt,json}``
 (``train120k``: all three arms trained twice as long, beside Table I's same seeds).
 
@@ -146,6 +148,7 @@ ABLATION: dict[str, tuple[dict[str, Any], float | None]] = {
 }
 RERUN = "ablation_sime_rerun"
 ROUNDS = {"rounds5": ({"rounds": 5}, None)}
+SEED_COLORS = ("tab:green", "tab:purple", "tab:brown", "tab:red", "tab:olive")  # not the arms' blue and orange
 LATE_SPAN = 2  # the rounds over which "keeps rising or fades" is read: 3 to 5 of five
 # Twice Table I's training for every policy, π0 included: pick-place-wall's success was still
 # rising at 60k steps and its outcomes were more decided by the state at 120k (results/diversity).
@@ -606,9 +609,16 @@ def seed_rounds(runs: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
     return [unit_rounds(u["results"]) for u in runs]
 
 
+def never_solved(evaluation: dict[str, Any]) -> int:
+    """Evaluation states that no attempt solved: from such a state the next collection of the
+    same policy keeps nothing unless its exploration reaches a success there."""
+    return int((success_per_state(evaluation) == 0).sum())
+
+
 def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Held-out success per round and arm over the seeds that have reached that round (round
-    0 is π0, shared by both arms), with the paired CI of SIME − baseline."""
+    0 is π0, shared by both arms), with the paired CI of SIME − baseline; ``selected`` and
+    ``never_solved`` list one count per seed."""
     seeds = seed_rounds(runs)
     rows = []
     for r in range(max(len(s) for s in seeds)):
@@ -628,9 +638,21 @@ def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "sime_ci": list(interval(boot[:, 1])),
                 "sime_minus_baseline_ci": list(interval(boot[:, 1] - boot[:, 0])),
                 "selected": {arm: [e.get("selected", 0) for e in entries[arm]] for arm in ("baseline", "sime")},
+                "never_solved": {arm: [never_solved(e["eval"]) for e in entries[arm]] for arm in ("baseline", "sime")},
             }
         )
     return rows
+
+
+def each_unit(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rounds units in the order of their seeds."""
+    return sorted(runs, key=seed_of)
+
+
+def per_seed_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """:func:`rounds_rows` of each seed alone: a mean over the seeds that reached a round moves
+    with that set of seeds as well as with the rounds, and one seed's curve does not."""
+    return [{**row, "seed": seed_of(u)} for u in each_unit(runs) for row in rounds_rows(task, [u])]
 
 
 def late_rise(task: str, runs: list[dict[str, Any]], span: int = LATE_SPAN) -> dict[str, Any] | None:
@@ -659,10 +681,17 @@ def late_rise(task: str, runs: list[dict[str, Any]], span: int = LATE_SPAN) -> d
     }
 
 
+def per_seed_rises(task: str, runs: list[dict[str, Any]], pooled: dict[str, Any]) -> list[dict[str, Any]]:
+    """:func:`late_rise` of each seed that reached the pooled rise's last round, over the same rounds."""
+    last = pooled["rounds"][1]
+    return [{**late_rise(task, [u]), "seed": seed_of(u)} for u in each_unit(runs) if len(unit_rounds(u["results"])) > last]
+
+
 def rise_line(r: dict[str, Any]) -> str:
     first, last = r["rounds"]
+    who = f"seed {r['seed']}" if "seed" in r else f"the {r['seeds']} seed(s) that reached it"
     return (
-        f"{r['task']}: rise from round {first} to {last} over the {r['seeds']} seed(s) that reached it: "
+        f"{r['task']}: rise from round {first} to {last} over {who}: "
         f"baseline {r['baseline_rise']:+.3f} {signed(r['baseline_rise_ci'])}, SIME {r['sime_rise']:+.3f} "
         f"{signed(r['sime_rise_ci'])}, SIME - baseline {signed(r['sime_minus_baseline_rise_ci'])}"
     )
@@ -702,25 +731,43 @@ def rebuilt_line(r: dict[str, Any]) -> str:
     return f"{r['task']} seed {r['seed']} (pi0 {equal} state by state): " + "; ".join(cells)
 
 
-def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
-    rows = [row for task, runs in sorted(rounds.items()) for row in rounds_rows(task, runs)]
-    (OUT / "rounds.json").write_text(json.dumps(rows, indent=2))
-    rises = [r for task, runs in sorted(rounds.items()) if (r := late_rise(task, runs)) is not None]
-    (OUT / "rounds_rise.json").write_text(json.dumps(rises, indent=2))
-    width = task_width(rows)
+def rounds_table(rows: list[dict[str, Any]], width: int) -> list[str]:
+    """The text table's lines for ``rows`` of :func:`rounds_rows` (pooled, or one seed's)."""
     lines = [
-        "multi-round table, held-out success per round (round 0 = pi0; 95% bootstrap CI over seeds and states)",
-        "paper (Can-10 and Can-20, Fig. 3, given as a figure only): SIME keeps rising over 5 rounds; the baseline's gain fades",
-        f"{'task':<{width}}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  selected (baseline / SIME)",
+        f"{'task':<{width}}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  "
+        "selected (baseline / SIME)  never solved (baseline / SIME)"
     ]
     for r in rows:
         cells = [with_ci(r, arm) for arm in ("baseline", "sime")]
         diff = signed(r["sime_minus_baseline_ci"])
+        selected = f"{r['selected']['baseline']} / {r['selected']['sime']}"
         lines.append(
             f"{r['task']:<{width}}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
-            f"{r['selected']['baseline']} / {r['selected']['sime']}"
+            f"{selected:<26}  {r['never_solved']['baseline']} / {r['never_solved']['sime']}"
         )
-    lines += [rise_line(r) for r in rises]
+    return lines
+
+
+def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
+    rows = [row for task, runs in sorted(rounds.items()) for row in rounds_rows(task, runs)]
+    (OUT / "rounds.json").write_text(json.dumps(rows, indent=2))
+    seed_rows = [row for task, runs in sorted(rounds.items()) for row in per_seed_rows(task, runs)]
+    (OUT / "rounds_per_seed.json").write_text(json.dumps(seed_rows, indent=2))
+    pooled = {task: r for task, runs in sorted(rounds.items()) if (r := late_rise(task, runs)) is not None}
+    seed_rises = [r for task, rise in pooled.items() for r in per_seed_rises(task, rounds[task], rise)]
+    (OUT / "rounds_rise.json").write_text(json.dumps({"pooled": list(pooled.values()), "per_seed": seed_rises}, indent=2))
+    width = task_width(rows)
+    lines = [
+        "multi-round table, held-out success per round (round 0 = pi0; 95% bootstrap CI over seeds and states)",
+        "paper (Can-10 and Can-20, Fig. 3, given as a figure only): SIME keeps rising over 5 rounds; the baseline's gain fades",
+        "never solved: evaluation states that no attempt solved, per seed",
+        *rounds_table(rows, width),
+        *(rise_line(r) for r in pooled.values()),
+    ]
+    for seed in sorted({r["seed"] for r in seed_rows}):
+        lines += [f"each seed alone: seed {seed} (CI over states)"]
+        lines += rounds_table([r for r in seed_rows if r["seed"] == seed], width)
+        lines += [rise_line(r) for r in seed_rises if r["seed"] == seed]
     rebuilt = [r for task, runs in sorted(rounds.items()) for r in rebuilt_round1(task, runs)]
     (OUT / "rounds_rebuilt.json").write_text(json.dumps(rebuilt, indent=2))
     if rebuilt:
@@ -728,7 +775,7 @@ def report_rounds(rounds: dict[str, list[dict[str, Any]]]) -> None:
         lines += [rebuilt_line(r) for r in rebuilt]
     (OUT / "rounds.txt").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot_rounds(rows, rounds)
+    plot_rounds(seed_rows)
 
 
 def plot_table(table: str, rows: list[dict[str, Any]]) -> None:
@@ -762,34 +809,48 @@ def plot_table(table: str, rows: list[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
-def plot_rounds(rows: list[dict[str, Any]], rounds: dict[str, list[dict[str, Any]]]) -> None:
-    """``rounds.png``: each seed's held-out success by round (thin) and the mean over seeds
-    (thick, with its CI), dashed where fewer seeds have reached the round, because a mean
-    over a changing set of seeds moves with the set as much as with the rounds."""
+def error_arms(row: dict[str, Any], key: str, ci_key: str) -> list[list[float]]:
+    """matplotlib's error arms for ``row[key]`` and its interval: a percentile interval need
+    not contain the mean it is drawn around, and ``errorbar`` refuses a negative arm."""
+    low, high = row[ci_key]
+    return [[max(row[key] - low, 0.0)], [max(high - row[key], 0.0)]]
+
+
+def plot_rounds(seed_rows: list[dict[str, Any]]) -> None:
+    """``rounds.png``: one panel per seed (task) with both arms' held-out success by round, on
+    one y-scale, and a last panel with every seed's paired SIME − baseline by round. One
+    seed's curve a panel, because a mean over the seeds that reached a round moves with the set."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    for task, runs in sorted(rounds.items()):
-        mine = [r for r in rows if r["task"] == task]
-        every = [r for r in mine if r["seeds"] == mine[0]["seeds"]]
-        fewer = mine[len(every) - 1 :]
+    units = sorted({(r["task"], r["seed"]) for r in seed_rows})
+    fig, axes = plt.subplots(1, len(units) + 1, figsize=(2.6 * (len(units) + 1), 3.0), sharex=True)
+    for ax, (task, seed) in zip(axes, units):
+        mine = [r for r in seed_rows if (r["task"], r["seed"]) == (task, seed)]
         for arm, color in (("baseline", "tab:blue"), ("sime", "tab:orange")):
-            for s in seed_rounds(runs):
-                y = [success_per_state(round_entry(s, r, arm)["eval"]).mean() for r in range(len(s))]
-                ax.plot(range(len(s)), y, "-", color=color, linewidth=0.8, alpha=0.35)
-            ax.plot([r["round"] for r in every], [r[arm] for r in every], "o-", color=color, label=f"{task} {arm}")
-            if len(fewer) > 1:
-                ax.plot([r["round"] for r in fewer], [r[arm] for r in fewer], "o--", color=color, markerfacecolor="none")
-            ax.fill_between([r["round"] for r in every], *zip(*(r[arm + "_ci"] for r in every)), color=color, alpha=0.15)
-    seeds = ", ".join(f"{r['round']}: {r['seeds']}" for r in rows)
-    ax.set_title(f"thin: one seed; thick: mean (seeds by round {seeds})", fontsize=8)
-    ax.set_xticks(range(max(r["round"] for r in rows) + 1))
-    ax.set_xlabel("round (0 = π0)")
-    ax.set_ylabel("held-out success")
-    ax.legend(fontsize=8)
+            ax.plot([r["round"] for r in mine], [r[arm] for r in mine], "o-", color=color, label=arm)
+            ax.fill_between([r["round"] for r in mine], *zip(*(r[arm + "_ci"] for r in mine)), color=color, alpha=0.15)
+        ax.set_title(f"{task} seed {seed}", fontsize=8)
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("round (0 = π0)", fontsize=8)
+    axes[0].set_ylabel("held-out success (CI over states)", fontsize=8)
+    axes[0].legend(fontsize=7)
+    diff = axes[-1]
+    for i, (task, seed) in enumerate(units):
+        mine = [{**r, "gap": r["sime"] - r["baseline"]} for r in seed_rows if (r["task"], r["seed"]) == (task, seed)]
+        x = [r["round"] + 0.08 * (i - (len(units) - 1) / 2) for r in mine]  # side by side, not on top
+        arms = np.hstack([error_arms(r, "gap", "sime_minus_baseline_ci") for r in mine])
+        color = SEED_COLORS[i % len(SEED_COLORS)]
+        diff.errorbar(
+            x, [r["gap"] for r in mine], yerr=arms, fmt="o-", color=color, capsize=2, markersize=3, label=f"seed {seed}"
+        )
+    diff.axhline(0, color="black", linewidth=0.8)
+    diff.set_title("SIME − baseline, paired (95% CI)", fontsize=8)
+    diff.set_xlabel("round (0 = π0)", fontsize=8)
+    diff.set_xticks(range(max(r["round"] for r in seed_rows) + 1))
+    diff.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(OUT / "rounds.png", dpi=110)
     plt.close(fig)
