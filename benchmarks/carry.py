@@ -22,6 +22,12 @@ unfinished one is carried whole. Stray ``*.tmp`` files of a killed write are lef
 
 ``unpack`` also reads the single-file ``<unit>.tar.xz`` bundles of earlier sessions.
 Delete a bundle (``git rm -r``) once its unit has finished and its results are committed.
+
+A submission's diffs are capped at 256 MiB *summed over its commits*: a bundle repacked in
+two commits, or a file removed and put back, counts each time, which is how a session whose
+``git diff --binary BASE HEAD`` measured 190 MB was refused. Before committing a bundle:
+
+    python benchmarks/carry.py diff-size --base <the session's first commit's parent>
 """
 
 from __future__ import annotations
@@ -177,6 +183,24 @@ def _unpack_tar(bundle: Path, runs: Path) -> Path:
     return target
 
 
+DIFF_CAP = 256 * 2**20  # what a submission's diffs may add up to
+
+
+def commit_diff_sizes(base: str, repo: Path = Path(".")) -> list[tuple[str, int]]:
+    """Each commit since ``base`` (oldest first) with the bytes of its binary diff, and the
+    staged change as ``"staged"``: the sizes a submission's cap adds up."""
+
+    def git(*args: str) -> bytes:
+        done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True)
+        if done.returncode:
+            raise SystemExit(f"git {' '.join(args)}: {done.stderr.decode().strip()}")
+        return done.stdout
+
+    commits = git("rev-list", "--reverse", f"{base}..HEAD").decode().split()
+    sizes = [(c[:10], len(git("show", "--binary", "--format=", "--no-color", c))) for c in commits]
+    return [*sizes, ("staged", len(git("diff", "--binary", "--cached", "--no-color", "HEAD")))]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -186,13 +210,25 @@ def main() -> None:
     u = sub.add_parser("unpack", help="lay a bundle out under a runs folder")
     u.add_argument("bundle", type=Path)
     u.add_argument("runs", type=Path)
+    d = sub.add_parser("diff-size", help="the diffs since a commit, summed per commit, against the submission cap")
+    d.add_argument("--base", required=True, help="the commit the submission starts from")
     args = parser.parse_args()
     if args.command == "pack":
         bundle, written, kept = pack(args.run, args.out_dir)
         size = sum(f.stat().st_size for f in bundle.rglob("*") if f.is_file()) / 2**20
         print(f"{bundle}: {written} files written, {kept} kept as they were, {size:.1f} MiB")
-    else:
+    elif args.command == "unpack":
         print(f"unpacked into {unpack(args.bundle, args.runs)}")
+    else:
+        sizes = commit_diff_sizes(args.base)
+        for name, size in sorted(sizes, key=lambda s: -s[1])[:5]:
+            print(f"{name}  {size / 2**20:8.1f} MiB")
+        total = sum(size for _, size in sizes)
+        print(
+            f"total {total / 2**20:.1f} MiB over {len(sizes) - 1} commits and the staged change; cap {DIFF_CAP / 2**20:.0f} MiB"
+        )
+        if total > DIFF_CAP:
+            raise SystemExit("over the cap: the submission would be refused")
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ import importlib.util
 import io
 import json
 import os
+import subprocess
 import tarfile
 from pathlib import Path
 
@@ -116,3 +117,30 @@ def test_an_earlier_single_file_bundle_still_unpacks(run, tmp_path):
         tar.addfile(info, io.BytesIO(b"{}"))
     back = carry.unpack(old, tmp_path / "back")
     assert (back / "config.json").read_bytes() == (run / "config.json").read_bytes()
+
+
+def test_diff_size_counts_a_file_once_per_commit_that_touches_it(tmp_path: Path) -> None:
+    def git(*args: str) -> None:
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    git("config", "user.email", "t@example.com")
+    git("config", "user.name", "t")
+    (tmp_path / "a.txt").write_text("a\n")
+    git("add", "a.txt")
+    git("commit", "-qm", "base")
+    blob = tmp_path / "bundle.bin"
+    blob.write_bytes(np.random.default_rng(0).bytes(50_000))  # incompressible: base85 in the diff
+    git("add", "bundle.bin")
+    git("commit", "-qm", "add")
+    git("rm", "-q", "bundle.bin")
+    git("commit", "-qm", "remove")
+    (tmp_path / "b.txt").write_text("b\n")
+    git("add", "b.txt")  # staged, not committed
+
+    sizes = dict(carry.commit_diff_sizes("HEAD~2", tmp_path))
+    assert list(sizes)[-1] == "staged" and len(sizes) == 3
+    added, removed = (size for name, size in sizes.items() if name != "staged")
+    # the whole file enters the diff when added and again when removed, though the range's diff is empty of it
+    assert added > 50_000 and removed > 50_000
+    assert 0 < sizes["staged"] < 1_000
