@@ -617,8 +617,9 @@ def never_solved(evaluation: dict[str, Any]) -> int:
 
 def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Held-out success per round and arm over the seeds that have reached that round (round
-    0 is π0, shared by both arms), with the paired CI of SIME − baseline; ``selected`` and
-    ``never_solved`` list one count per seed."""
+    0 is π0, shared by both arms), with the paired CI of SIME − baseline; ``selected``,
+    ``never_solved`` and ``collected_no_success`` (the share of the collection's states, the
+    one that trained this round's policy) list one value per seed."""
     seeds = seed_rounds(runs)
     rows = []
     for r in range(max(len(s) for s in seeds)):
@@ -639,6 +640,10 @@ def rounds_rows(task: str, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "sime_minus_baseline_ci": list(interval(boot[:, 1] - boot[:, 0])),
                 "selected": {arm: [e.get("selected", 0) for e in entries[arm]] for arm in ("baseline", "sime")},
                 "never_solved": {arm: [never_solved(e["eval"]) for e in entries[arm]] for arm in ("baseline", "sime")},
+                # the round's collection states with no success: what neither selection nor retraining can draw from
+                "collected_no_success": {
+                    arm: [e["collected"]["all_failure"] for e in entries[arm] if "collected" in e] for arm in ("baseline", "sime")
+                },
             }
         )
     return rows
@@ -735,15 +740,19 @@ def rounds_table(rows: list[dict[str, Any]], width: int) -> list[str]:
     """The text table's lines for ``rows`` of :func:`rounds_rows` (pooled, or one seed's)."""
     lines = [
         f"{'task':<{width}}{'round':>6}{'seeds':>6}  {'baseline':>22}  {'SIME':>22}  {'SIME - baseline':>17}  "
-        "selected (baseline / SIME)  never solved (baseline / SIME)"
+        "selected (baseline / SIME)  never solved (baseline / SIME)  collection states with no success"
     ]
     for r in rows:
         cells = [with_ci(r, arm) for arm in ("baseline", "sime")]
         diff = signed(r["sime_minus_baseline_ci"])
         selected = f"{r['selected']['baseline']} / {r['selected']['sime']}"
+        never = f"{r['never_solved']['baseline']} / {r['never_solved']['sime']}"
+        shares = " / ".join(
+            "[" + ", ".join(f"{v:.2f}" for v in r["collected_no_success"][arm]) + "]" for arm in ("baseline", "sime")
+        )
         lines.append(
             f"{r['task']:<{width}}{r['round']:>6}{r['seeds']:>6}  {cells[0]:>22}  {cells[1]:>22}  {diff:>17}  "
-            f"{selected:<26}  {r['never_solved']['baseline']} / {r['never_solved']['sime']}"
+            f"{selected:<26}  {never:<30}  {shares}"
         )
     return lines
 
