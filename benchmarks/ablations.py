@@ -834,10 +834,11 @@ def plot_rounds(seed_rows: list[dict[str, Any]]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    units = sorted({(r["task"], r["seed"]) for r in seed_rows})
+    units: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for r in sorted(seed_rows, key=lambda r: (r["task"], r["seed"])):
+        units.setdefault((r["task"], r["seed"]), []).append(r)
     fig, axes = plt.subplots(1, len(units) + 1, figsize=(2.6 * (len(units) + 1), 3.0), sharex=True)
-    for ax, (task, seed) in zip(axes, units):
-        mine = [r for r in seed_rows if (r["task"], r["seed"]) == (task, seed)]
+    for ax, ((task, seed), mine) in zip(axes, units.items()):
         for arm, color in (("baseline", "tab:blue"), ("sime", "tab:orange")):
             ax.plot([r["round"] for r in mine], [r[arm] for r in mine], "o-", color=color, label=arm)
             ax.fill_between([r["round"] for r in mine], *zip(*(r[arm + "_ci"] for r in mine)), color=color, alpha=0.15)
@@ -847,8 +848,8 @@ def plot_rounds(seed_rows: list[dict[str, Any]]) -> None:
     axes[0].set_ylabel("held-out success (CI over states)", fontsize=8)
     axes[0].legend(fontsize=7)
     diff = axes[-1]
-    for i, (task, seed) in enumerate(units):
-        mine = [{**r, "gap": r["sime"] - r["baseline"]} for r in seed_rows if (r["task"], r["seed"]) == (task, seed)]
+    for i, ((_, seed), rows) in enumerate(units.items()):
+        mine = [{**r, "gap": r["sime"] - r["baseline"]} for r in rows]
         x = [r["round"] + 0.08 * (i - (len(units) - 1) / 2) for r in mine]  # side by side, not on top
         arms = np.hstack([error_arms(r, "gap", "sime_minus_baseline_ci") for r in mine])
         color = SEED_COLORS[i % len(SEED_COLORS)]
